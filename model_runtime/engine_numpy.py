@@ -1,0 +1,354 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The S2AG generator and discriminator in plain numpy (eval mode), for Blender's Python.
+
+Same maths and weights as `model_torch`; no torch needed. Weights are reshaped
+once at load time (BatchNorm turned into scale/shift, weight norm resolved,
+GRU gates pre-scaled) so that inference is a short chain of matrix products.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from .config import ModelConfig
+from .graph import affective_graphs
+from .skeleton import BODY_PARTS
+
+F32 = np.float32
+BN_EPS = 1e-5
+
+
+def _f(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=F32)
+
+
+def leaky_relu(x: np.ndarray, slope: float) -> np.ndarray:
+    return np.where(x > 0, x, x * F32(slope))
+
+
+# ------------------------------------------------------------------------- layer helpers
+
+
+class BatchNorm:
+    """Eval-mode BatchNorm as one multiply-add per channel (channel axis given)."""
+
+    def __init__(self, t: dict, prefix: str):
+        scale = t[f"{prefix}.weight"] / np.sqrt(t[f"{prefix}.running_var"] + F32(BN_EPS))
+        self.scale = _f(scale)
+        self.shift = _f(t[f"{prefix}.bias"] - t[f"{prefix}.running_mean"] * scale)
+
+    def __call__(self, x: np.ndarray, axis: int = 1) -> np.ndarray:
+        shape = [1] * x.ndim
+        shape[axis] = -1
+        return x * self.scale.reshape(shape) + self.shift.reshape(shape)
+
+
+class Conv1d:
+    """Conv1d (B, C, L) -> (B, O, L') as one matrix product over unfolded windows."""
+
+    def __init__(self, weight, bias, padding=0, dilation=1, stride=1, causal=False):
+        o, c, k = weight.shape
+        self.k, self.padding, self.dilation, self.stride = k, padding, dilation, stride
+        self.causal = causal  # pad only on the left (the reference pads both sides, then chops)
+        # (C*K, O) with the window axis spaced by dilation
+        self.w = _f(weight.transpose(1, 2, 0).reshape(c * k, o))
+        self.b = _f(bias) if bias is not None else None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        p = self.padding
+        x = np.pad(x, ((0, 0), (0, 0), (p, 0) if self.causal else (p, p)))
+        span = (self.k - 1) * self.dilation + 1
+        win = sliding_window_view(x, span, axis=2)[:, :, ::self.stride, ::self.dilation]
+        b, c, length, k = win.shape
+        y = win.transpose(0, 2, 1, 3).reshape(b * length, c * k) @ self.w
+        if self.b is not None:
+            y += self.b
+        return y.reshape(b, length, -1).transpose(0, 2, 1)
+
+
+def conv1d_from(t: dict, prefix: str, **kw) -> Conv1d:
+    return Conv1d(t[f"{prefix}.weight"], t.get(f"{prefix}.bias"), **kw)
+
+
+class Linear:
+    def __init__(self, t: dict, prefix: str):
+        self.w = _f(t[f"{prefix}.weight"].T)
+        self.b = _f(t[f"{prefix}.bias"])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return x @ self.w + self.b
+
+
+class GRU:
+    """Multi-layer bidirectional GRU, batch first, zero initial state (PyTorch gate layout).
+
+    Pre-scaling (by 0.5, exact in binary) makes each gate a single tanh with no
+    overflow: sigmoid(a) = (1 + tanh(a / 2)) / 2. The r and z rows of both weight
+    matrices are halved for that; the n rows of W_hh and b_hn are halved too, to
+    absorb the factor 2 of (1 + tanh) in r * (W_hn h + b_hn).
+    """
+
+    def __init__(self, t: dict, prefix: str, layers: int, hidden: int):
+        self.hidden = hidden
+        self.layers = []
+        half_rz = np.ones((3 * hidden, 1), F32)
+        half_rz[:2 * hidden] = 0.5
+        for layer in range(layers):
+            dirs = []
+            for sfx in ("", "_reverse"):
+                w_ih = t[f"{prefix}.weight_ih_l{layer}{sfx}"] * half_rz
+                b_ih = t[f"{prefix}.bias_ih_l{layer}{sfx}"] * half_rz[:, 0]
+                w_hh = t[f"{prefix}.weight_hh_l{layer}{sfx}"] * F32(0.5)
+                b_hh = t[f"{prefix}.bias_hh_l{layer}{sfx}"] * F32(0.5)
+                # b_hr and b_hz add straight onto the input part; b_hn sits inside r * (...)
+                b_in = b_ih.copy()
+                b_in[:2 * hidden] += b_hh[:2 * hidden]
+                dirs.append((w_ih.T, b_in, _f(w_hh.T), _f(b_hh[2 * hidden:])))
+            # both directions' input projections in one product: (D, 6H)
+            w_in = _f(np.concatenate([dirs[0][0], dirs[1][0]], axis=1))
+            b_in = _f(np.concatenate([dirs[0][1], dirs[1][1]]))
+            self.layers.append((w_in, b_in, [d[2:] for d in dirs]))
+
+    def input_weights(self, layer: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        return self.layers[layer][0], self.layers[layer][1]
+
+    def __call__(self, x: np.ndarray | None, first_projection: np.ndarray | None = None):
+        """x (B, T, D) -> (B, T, 2H). `first_projection` replaces layer 0's x @ W + b."""
+        for i, (w_in, b_in, dirs) in enumerate(self.layers):
+            proj = first_projection if (i == 0 and first_projection is not None) else \
+                x @ w_in + b_in
+            x = np.concatenate([self._run(proj[..., :3 * self.hidden], *dirs[0], False),
+                                self._run(proj[..., 3 * self.hidden:], *dirs[1], True)], axis=2)
+        return x
+
+    def _run(self, proj, w_hh, b_hn_half, reverse):
+        b, steps, _ = proj.shape
+        hid = self.hidden
+        h = np.zeros((b, hid), F32)
+        out = np.empty((b, steps, hid), F32)
+        order = range(steps - 1, -1, -1) if reverse else range(steps)
+        for s in order:
+            g = proj[:, s]
+            gh = h @ w_hh
+            rz1 = np.tanh(g[:, :2 * hid] + gh[:, :2 * hid])
+            rz1 += 1.0                                   # 2 * sigmoid for r and z
+            n = np.tanh(g[:, 2 * hid:] + rz1[:, :hid] * (gh[:, 2 * hid:] + b_hn_half))
+            h = n + (h - n) * rz1[:, hid:] * F32(0.5)   # (1 - z) n + z h
+            out[:, s] = h
+        return out
+
+
+# ------------------------------------------------------------------------- encoders
+
+
+class TextEncoder:
+    def __init__(self, t: dict, cfg: ModelConfig):
+        self.embedding = _f(t["text_encoder.embedding.weight"])
+        self.blocks = []
+        for i in range(cfg.text_levels):
+            base = f"text_encoder.tcn.network.{i}"
+            d = 2 ** i
+            pad = (cfg.text_kernel - 1) * d
+            convs = []
+            for name in ("conv1", "conv2"):
+                v = t[f"{base}.{name}.weight_v"]
+                g = t[f"{base}.{name}.weight_g"]
+                w = g * v / np.sqrt((v.astype(np.float64) ** 2).sum(axis=(1, 2), keepdims=True))
+                convs.append(Conv1d(w, t[f"{base}.{name}.bias"], padding=pad, dilation=d,
+                                    causal=True))
+            down = conv1d_from(t, f"{base}.downsample") if f"{base}.downsample.weight" in t \
+                else None
+            self.blocks.append((convs, down))
+        self.decoder = Linear(t, "text_encoder.decoder")
+
+    def __call__(self, words: np.ndarray) -> np.ndarray:  # (N, T) -> (N, T, 32)
+        x = self.embedding[words].transpose(0, 2, 1)
+        for (c1, c2), down in self.blocks:
+            h = np.maximum(c2(np.maximum(c1(x), 0)), 0)
+            x = np.maximum(h + (x if down is None else down(x)), 0)
+        return self.decoder(x.transpose(0, 2, 1))
+
+
+class MFCCEncoder:
+    def __init__(self, t: dict, cfg: ModelConfig):
+        self.layers = []
+        for i in range(1, 5):
+            k = t[f"audio_encoder.conv{i}.weight"].shape[2]
+            self.layers.append((conv1d_from(t, f"audio_encoder.conv{i}", padding=k // 2),
+                                BatchNorm(t, f"audio_encoder.batch_norm{i}")))
+        self.linear = Linear(t, "audio_encoder.linear1")
+
+    def __call__(self, mfcc: np.ndarray) -> np.ndarray:  # (N, 37, 71) -> (N, 34, 32)
+        x = mfcc.transpose(0, 2, 1)
+        for conv, bn in self.layers:
+            x = leaky_relu(bn(conv(x)), 0.3)
+        return leaky_relu(self.linear(x), 0.3)
+
+
+class WavEncoder:
+    """GTC's raw-waveform encoder (the "w/o MFCC" ablation)."""
+
+    def __init__(self, t: dict, cfg: ModelConfig):
+        p = "audio_encoder.feat_extractor"
+        self.convs = [conv1d_from(t, f"{p}.0", padding=1600, stride=5),
+                      conv1d_from(t, f"{p}.3", stride=6), conv1d_from(t, f"{p}.6", stride=6),
+                      conv1d_from(t, f"{p}.9", stride=6)]
+        self.bns = [BatchNorm(t, f"{p}.{i}") for i in (1, 4, 7)]
+
+    def __call__(self, wav: np.ndarray) -> np.ndarray:  # (N, samples) -> (N, 34, 32)
+        x = wav[:, None, :].astype(F32)
+        for conv, bn in zip(self.convs[:3], self.bns):
+            x = leaky_relu(bn(conv(x)), 0.3)
+        return self.convs[3](x).transpose(0, 2, 1)
+
+
+class STGraphConv:
+    def __init__(self, t: dict, prefix: str, adjacency: np.ndarray):
+        self.A = adjacency  # (K, V, V)
+        w = t[f"{prefix}.gcn.conv.weight"][..., 0]  # (K*C, C_in, 9)
+        self.gcn = Conv1d(w, t[f"{prefix}.gcn.conv.bias"], padding=w.shape[2] // 2)
+        self.bn0 = BatchNorm(t, f"{prefix}.tcn.0")
+        w2 = t[f"{prefix}.tcn.2.weight"]  # (C, C, 9, kv)
+        self.kt, self.kv = w2.shape[2], w2.shape[3]
+        self.w2 = _f(w2.transpose(1, 2, 3, 0).reshape(-1, w2.shape[0]))
+        self.b2 = _f(t[f"{prefix}.tcn.2.bias"])
+        self.bn3 = BatchNorm(t, f"{prefix}.tcn.3")
+        self.res = _f(t[f"{prefix}.residual.0.weight"][:, :, 0, 0].T)
+        self.res_b = _f(t[f"{prefix}.residual.0.bias"])
+        self.bn_res = BatchNorm(t, f"{prefix}.residual.1")
+
+    def graph_conv(self, x: np.ndarray) -> np.ndarray:
+        n, c_in, steps, v = x.shape
+        k = self.A.shape[0]
+        g = self.gcn(x.transpose(0, 3, 1, 2).reshape(n * v, c_in, steps))  # temporal conv per node
+        g = g.reshape(n, v, k, -1, steps)                                  # (N, V, K, C, T)
+        c = g.shape[3]
+        g = g.transpose(0, 3, 4, 2, 1).reshape(n * c * steps, k * v)
+        return (g @ self.A.reshape(k * v, v)).reshape(n, c, steps, v)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:  # (N, C_in, T, V) -> (N, C, T, V)
+        n, _, steps, v = x.shape
+        h = np.maximum(self.bn0(self.graph_conv(x)), 0)
+        pt, pv = self.kt // 2, self.kv // 2
+        hp = np.pad(h, ((0, 0), (0, 0), (pt, pt), (pv, pv)))
+        win = sliding_window_view(hp, (self.kt, self.kv), axis=(2, 3))  # (N, C, T, V, kt, kv)
+        cols = win.transpose(0, 2, 3, 1, 4, 5).reshape(n * steps * v, -1)
+        h = (cols @ self.w2 + self.b2).reshape(n, steps, v, -1).transpose(0, 3, 1, 2)
+        res = (x.transpose(0, 2, 3, 1) @ self.res + self.res_b).transpose(0, 3, 1, 2)
+        return leaky_relu(self.bn3(h) + self.bn_res(res), 0.01)
+
+
+class AffectiveEncoder:
+    def __init__(self, t: dict, prefix: str = "aff_encoder"):
+        a1, a2 = affective_graphs()
+        self.st_gcn1 = STGraphConv(t, f"{prefix}.st_gcn1", a1)
+        self.bn1 = BatchNorm(t, f"{prefix}.batch_norm1")
+        self.st_gcn2 = STGraphConv(t, f"{prefix}.st_gcn2", a2)
+        self.bn2 = BatchNorm(t, f"{prefix}.batch_norm2")
+        self.conv3 = conv1d_from(t, f"{prefix}.conv3", padding=2)
+        self.bn3 = BatchNorm(t, f"{prefix}.batch_norm3")
+        self.conv4 = conv1d_from(t, f"{prefix}.conv4", padding=1)
+        self.bn4 = BatchNorm(t, f"{prefix}.batch_norm4")
+        self.parts = np.array(BODY_PARTS).reshape(-1)
+
+    def __call__(self, dir_vec: np.ndarray) -> np.ndarray:  # (B, T, 27) -> (B, T, 8)
+        b, steps, _ = dir_vec.shape
+        x = dir_vec.reshape(b, steps, 9, 3).transpose(0, 3, 1, 2)
+        x = self.st_gcn1(x)                                        # (B, C, T, 9)
+        c = x.shape[1]
+        x = self.bn1(x.transpose(0, 1, 3, 2).reshape(b, c * 9, steps))  # channel c*9 + bone
+        x = x.reshape(b, c, 9, steps)[:, :, self.parts]                 # bones in part order
+        x = x.reshape(b, c, 3, 3, steps).transpose(0, 1, 3, 4, 2).reshape(b, 3 * c, steps, 3)
+        x = self.st_gcn2(x)                                        # (B, C, T, 3 parts)
+        x = self.bn2(x.transpose(0, 1, 3, 2).reshape(b, 3 * c, steps))
+        x = leaky_relu(self.bn3(self.conv3(x)), 0.01)
+        x = leaky_relu(self.bn4(self.conv4(x)), 0.01)
+        return x.transpose(0, 2, 1)
+
+
+# ------------------------------------------------------------------------- networks
+
+
+class NumpyGenerator:
+    """Eval-mode PoseGenerator. Same call pattern as `model_torch.PoseGenerator`."""
+
+    def __init__(self, cfg: ModelConfig, tensors: dict):
+        t = {k: np.asarray(v) for k, v in tensors.items()}
+        self.cfg = cfg
+        self.audio_encoder = WavEncoder(t, cfg) if cfg.variant == "no_mfcc" else \
+            MFCCEncoder(t, cfg)
+        self.text_encoder = TextEncoder(t, cfg)
+        self.aff_encoder = None if cfg.variant == "no_affective" else AffectiveEncoder(t)
+        self.speaker_table = _f(t["speaker_embedding.0.weight"])
+        self.speaker_linear = Linear(t, "speaker_embedding.1")
+        self.speaker_mu_linear = Linear(t, "speaker_mu")
+        self.speaker_log_var_linear = Linear(t, "speaker_log_var")
+        self.gru = GRU(t, "gru", cfg.gru_layers, cfg.gru_hidden)
+        self.out0 = Linear(t, "out.0")
+        self.out2 = Linear(t, "out.2")
+        # layer-0 input weights split by source: pose | speech (audio + text) | z
+        w, self.gru_b0 = self.gru.input_weights(0)
+        p, s = cfg.pose_feat, cfg.audio_feat + cfg.text_feat
+        self.w_pose, self.w_speech, self.w_z = _f(w[:p]), _f(w[p:p + s]), _f(w[p + s:])
+
+    def encode_speech(self, words: np.ndarray, audio: np.ndarray) -> np.ndarray:
+        """(N, 34) word ids, (N, 37, 71) MFCC or (N, samples) wave -> (N, 34, 64)."""
+        return np.concatenate([self.audio_encoder(_f(audio)), self.text_encoder(words)], axis=2)
+
+    def project_speech(self, speech: np.ndarray) -> np.ndarray:
+        """The speech part of the GRU's first input projection, for many windows at once."""
+        return speech @ self.w_speech
+
+    def speaker_style(self, vid_indices) -> tuple[np.ndarray, np.ndarray]:
+        s = self.speaker_linear(self.speaker_table[np.asarray(vid_indices)])
+        return self.speaker_mu_linear(s), self.speaker_log_var_linear(s)
+
+    def decode(self, pre_seq: np.ndarray, speech_projection: np.ndarray, z: np.ndarray):
+        """pre_seq (B, 34, 28), speech_projection (B or 1, 34, 6H), z (B, 16) -> (B, 34, 27)."""
+        pre_seq = _f(pre_seq)
+        pose = pre_seq if self.aff_encoder is None else \
+            self.aff_encoder(pre_seq[..., :self.cfg.pose_dim])
+        proj = pose @ self.w_pose + speech_projection + (_f(z) @ self.w_z + self.gru_b0)[:, None]
+        h = self.gru(None, first_projection=proj)
+        hid = self.cfg.gru_hidden
+        h = h[..., :hid] + h[..., hid:]
+        return self.out2(leaky_relu(self.out0(h), 0.01))
+
+    def forward(self, pre_seq, in_text, in_audio, vid_indices, eps):
+        """The reference forward with the noise given: (dir_vec, z, z_mu, z_log_var)."""
+        mu, log_var = self.speaker_style(vid_indices)
+        z = mu + _f(eps) * np.exp(F32(0.5) * log_var)
+        speech = self.project_speech(self.encode_speech(np.asarray(in_text), in_audio))
+        return self.decode(pre_seq, speech, z), z, mu, log_var
+
+
+class NumpyDiscriminator:
+    """Eval-mode AffDiscriminator or ConvDiscriminator, by config variant."""
+
+    def __init__(self, cfg: ModelConfig, tensors: dict):
+        t = {k: np.asarray(v) for k, v in tensors.items()}
+        self.cfg = cfg
+        if cfg.variant == "no_affective":
+            self.pre = [conv1d_from(t, f"pre_conv.{i}") for i in (0, 3, 6)]
+            self.pre_bn = [BatchNorm(t, f"pre_conv.{i}") for i in (1, 4)]
+            self.aff_encoder = None
+        else:
+            self.aff_encoder = AffectiveEncoder(t)
+        self.gru = GRU(t, "gru", cfg.disc_gru_layers, cfg.disc_gru_hidden)
+        self.out = Linear(t, "out")
+        self.out2 = Linear(t, "out2")
+
+    def __call__(self, poses: np.ndarray) -> np.ndarray:  # (B, 34, 27) -> (B, 1)
+        poses = _f(poses)
+        if self.aff_encoder is None:
+            x = poses.transpose(0, 2, 1)
+            for conv, bn in zip(self.pre[:2], self.pre_bn):
+                x = bn(conv(x))  # GTC's LeakyReLU(True) has slope 1: an identity
+            feat = self.pre[2](x).transpose(0, 2, 1)
+        else:
+            feat = self.aff_encoder(poses)
+        h = self.gru(feat)
+        hid = self.cfg.disc_gru_hidden
+        logits = self.out2(self.out(h[..., :hid] + h[..., hid:])[..., 0])
+        return F32(0.5) * np.tanh(F32(0.5) * logits) + F32(0.5)
