@@ -1,0 +1,177 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Long speech -> motion, window by window, as the reference's render_clip does it.
+
+Windows are 34 frames (2.267 s at 15 fps) and start every 30 frames (2 s). Window
+k > 0 is seeded with the last 4 raw output frames of window k - 1 (constraint bit
+set) and its first 4 frames are cross-faded with them. Only that seed is
+sequential: every window's speech (MFCC + text) is encoded up front, a chunk of
+windows at a time so memory is bounded by the chunk, not the length.
+
+The batch axis carries K style samples: K takes come out of one pass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import mfcc
+from .errors import S2AGInputError
+from .text import Vocab, words_to_frames
+
+FPS = 15
+SAMPLE_RATE = 16000
+N_POSES = 34
+N_SEED = 4
+STRIDE_FRAMES = 30
+UNIT_S = N_POSES / FPS                           # 2.2667 s
+STRIDE_S = STRIDE_FRAMES / FPS                   # 2.0 s
+WINDOW_SAMPLES = int(N_POSES / FPS * SAMPLE_RATE)  # 36266: the reference truncates
+BLEND_PREV = np.array([0.8, 0.6, 0.4, 0.2], np.float32)[:, None]
+BLEND_NEXT = np.array([0.2, 0.4, 0.6, 0.8], np.float32)[:, None]
+CHUNK_WINDOWS = 16
+
+
+@dataclass(frozen=True)
+class Window:
+    index: int
+    start_s: float
+    end_s: float
+    audio_start: int
+
+
+def plan_windows(n_samples: int, sr: int = SAMPLE_RATE) -> list[Window]:
+    """The reference's window schedule for a clip of n_samples."""
+    if n_samples <= 0:
+        raise S2AGInputError("the speech is empty: there is nothing to animate")
+    length = n_samples / sr
+    count = 1 if length < UNIT_S else math.ceil((length - UNIT_S) / STRIDE_S) + 1
+    windows = []
+    for k in range(count):
+        start = min(k * STRIDE_S, length)
+        end = min(start + UNIT_S, length)
+        if start < end:
+            windows.append(Window(k, start, end, math.floor(start / length * n_samples)))
+    return windows
+
+
+@dataclass
+class Style:
+    """Which style to sample: a speaker id, or a point z in the 16-d style space.
+
+    `variation` scales the sampling noise (0 gives the style's mean, or exactly the
+    point z; around a point the noise has unit spread before scaling); the same
+    `seed` gives the same motion, and sample i is the same whatever K is.
+    """
+
+    speaker: int = 0
+    z: np.ndarray | None = None
+    variation: float = 1.0
+    seed: int = 0
+
+
+@dataclass
+class Motion:
+    dir_vec: np.ndarray      # (K, frames, 27) bone directions, mean added, TED frame
+    fps: int
+    audio_frames: int        # frames covered by the audio; dir_vec runs a little past it
+    n_windows: int
+
+    def trimmed(self) -> np.ndarray:
+        return self.dir_vec[:, :self.audio_frames]
+
+
+def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window],
+                  variant: str = "s2ag") -> tuple[np.ndarray, np.ndarray]:
+    """(N, 34) word ids and the audio input of each window: (N, 37, 71) MFCC or (N, samples)."""
+    text = np.stack([words_to_frames(words, w.start_s, w.end_s, vocab, N_POSES) for w in windows])
+    starts = [w.audio_start for w in windows]
+    if variant == "no_mfcc":
+        padded = np.concatenate([wav16k, np.zeros(WINDOW_SAMPLES, np.float32)])
+        audio = np.stack([padded[s:s + WINDOW_SAMPLES] for s in starts])
+    else:
+        audio = mfcc.window_features(wav16k, starts, WINDOW_SAMPLES)
+    return text, audio.astype(np.float32)
+
+
+def style_noise(style: Style, n_samples: int, n_windows: int) -> np.ndarray:
+    """(n_windows, K, 16) noise; a fresh draw every window, as the reference does."""
+    eps = np.stack([np.random.default_rng([style.seed, i]).standard_normal((n_windows, 16))
+                    for i in range(n_samples)], axis=1)
+    return (eps * style.variation).astype(np.float32)
+
+
+def seed_frames(mean_dir_vec: np.ndarray, n_samples: int, seed_pose=None) -> np.ndarray:
+    """Window 0's (K, 34, 28) input: a given pose (bit 1) or the mean pose (zeros, bit 0)."""
+    seq = np.zeros((n_samples, N_POSES, 28), np.float32)
+    if seed_pose is not None:
+        pose = np.asarray(seed_pose, np.float32)
+        if pose.size not in (27, N_SEED * 27) or not np.all(np.isfinite(pose)):
+            raise S2AGInputError("the seed pose must be 1 or 4 frames of 27 finite direction "
+                                 f"values; got {pose.size} values")
+        pose = pose.reshape(-1, 27)
+        seq[:, :N_SEED, :27] = np.broadcast_to(pose, (N_SEED, 27)) - mean_dir_vec
+        seq[:, :N_SEED, 27] = 1.0
+    return seq
+
+
+def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np.ndarray,
+               n_samples: int = 1, style: Style | None = None, seed_pose=None,
+               progress=None, cancelled=None) -> Motion:
+    """Speech (16 kHz mono) + timed words -> K motions.
+
+    `progress(done, total)` is called after each window; when `cancelled()` returns
+    True the run stops and returns None.
+    """
+    style = style or Style()
+    if n_samples < 1:
+        raise S2AGInputError(f"the number of style samples must be at least 1, got {n_samples}")
+    wav16k = np.asarray(wav16k, np.float32)
+    windows = plan_windows(len(wav16k))
+    mean = np.asarray(mean_dir_vec, np.float32).reshape(27)
+    z_mu, z_log_var = _style_distribution(engine, style, n_samples)
+    eps = style_noise(style, n_samples, len(windows))
+    seq = seed_frames(mean, n_samples, seed_pose)
+    out = np.empty((n_samples, STRIDE_FRAMES * len(windows) + N_SEED, 27), np.float32)
+    for c0 in range(0, len(windows), CHUNK_WINDOWS):
+        chunk = windows[c0:c0 + CHUNK_WINDOWS]
+        prepared = engine.prepare(*window_inputs(wav16k, words, vocab, chunk, engine.cfg.variant))
+        for j, w in enumerate(chunk):
+            if cancelled is not None and cancelled():
+                return None
+            z = z_mu + eps[w.index] * np.exp(0.5 * z_log_var)
+            raw = engine.decode(seq, prepared[j:j + 1], z)
+            _place_window(out, raw, w.index)
+            seq = np.zeros_like(seq)
+            seq[:, :N_SEED, :27] = raw[:, -N_SEED:]  # raw, before blending
+            seq[:, :N_SEED, 27] = 1.0
+            if progress is not None:
+                progress(w.index + 1, len(windows))
+    audio_frames = math.ceil(len(wav16k) / SAMPLE_RATE * FPS)
+    return Motion(out + mean, FPS, min(audio_frames, out.shape[1]), len(windows))
+
+
+def _style_distribution(engine, style: Style, n_samples: int):
+    if style.z is not None:
+        z = np.asarray(style.z, np.float32).reshape(-1)
+        if z.shape != (16,) or not np.all(np.isfinite(z)):
+            raise S2AGInputError("a style point must be 16 finite numbers")
+        return np.broadcast_to(z, (n_samples, 16)), np.zeros((n_samples, 16), np.float32)
+    n_speakers = engine.cfg.n_speakers
+    if not 0 <= int(style.speaker) < n_speakers:
+        raise S2AGInputError(f"speaker style {style.speaker} does not exist; these weights have "
+                             f"styles 0 to {n_speakers - 1}")
+    mu, log_var = engine.style(np.full(n_samples, int(style.speaker)))
+    return mu, log_var
+
+
+def _place_window(out: np.ndarray, raw: np.ndarray, k: int) -> None:
+    """Write window k at frame 30k, cross-fading its first 4 frames with what is there."""
+    at = STRIDE_FRAMES * k
+    if k == 0:
+        out[:, :N_POSES] = raw
+        return
+    out[:, at:at + N_SEED] = out[:, at:at + N_SEED] * BLEND_PREV + raw[:, :N_SEED] * BLEND_NEXT
+    out[:, at + N_SEED:at + N_POSES] = raw[:, N_SEED:]
