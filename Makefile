@@ -1,0 +1,86 @@
+# S2AG for Blender: set up, test, demo and package.
+#
+#   make demo       speech in shared/data -> a motion file under out/
+#   make test       ruff, then the test suite (sets up .venv and system packages first)
+#   make lint       ruff only
+#   make bench      the runtime benchmark
+#   make extension  validate the manifest and build dist/s2ag-<version>.zip
+#   make clean      remove build outputs (keeps .venv; `make distclean` removes it too)
+
+SHELL := /bin/bash
+
+PYTHON311 ?= python3.11
+VENV ?= .venv
+PY ?= $(VENV)/bin/python
+DIST ?= dist
+
+# torch==2.13.0 matters: that CPU build lies on the development and CI machines' disk,
+# any other version downloads a multi-GB CUDA build.
+PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile pytest ruff
+VENV_STAMP := $(VENV)/.s2ag-packages-installed
+
+# espeak-ng/sox/ffmpeg for speech tools; the rest is what bpy needs to import and render headless.
+SYSDEPS := espeak-ng sox ffmpeg libegl1 libegl-mesa0 libgl1-mesa-dri libxrender1 \
+	libxkbcommon0 libsm6 libxi6 libxxf86vm1 libx11-6
+
+# Blender's extension validator/builder and its list of allowed tags, inside the bpy wheel.
+# find_spec locates bpy without importing it.
+BPY_FILE = $(shell $(PY) -c 'import importlib.util, pathlib; \
+	root = pathlib.Path(importlib.util.find_spec("bpy").origin).parent; \
+	print(sorted(root.glob("*/$(1)"))[-1])')
+BLENDER_EXT = $(call BPY_FILE,scripts/addons_core/bl_pkg/cli/blender_ext.py)
+BLENDER_TAGS = $(call BPY_FILE,scripts/modules/_bpy_internal/extensions/tags.py)
+
+.PHONY: venv sysdeps test lint demo bench extension clean distclean
+
+venv: $(VENV_STAMP)
+
+$(VENV_STAMP):
+	@if [ ! -x "$(VENV)/bin/python" ]; then \
+		echo "venv: creating $(VENV) with $(PYTHON311)"; \
+		$(PYTHON311) -m venv "$(VENV)"; \
+	fi
+	$(VENV)/bin/python -m pip install $(PIP_PACKAGES)
+	@touch "$@"
+
+sysdeps:
+	@if ! command -v dpkg-query >/dev/null 2>&1; then \
+		echo "sysdeps: no dpkg here; install by hand if missing: $(SYSDEPS)"; exit 0; \
+	fi; \
+	missing=""; \
+	for p in $(SYSDEPS); do \
+		dpkg-query -W -f='$${Status}' "$$p" 2>/dev/null | grep -q "install ok installed" \
+			|| missing="$$missing $$p"; \
+	done; \
+	if [ -z "$$missing" ]; then echo "sysdeps: all present"; exit 0; fi; \
+	if [ "$$(id -u)" != 0 ]; then \
+		echo "sysdeps: missing$$missing; not root, skipping (run 'sudo make sysdeps')"; exit 0; \
+	fi; \
+	echo "sysdeps: installing$$missing"; \
+	export DEBIAN_FRONTEND=noninteractive; \
+	apt-get update && apt-get install -y --no-install-recommends $$missing
+
+lint: venv
+	$(PY) -m ruff check .
+
+test: venv sysdeps
+	$(PY) -m ruff check .
+	$(PY) -m pytest tests -q
+
+demo: venv
+	$(PY) -m model_runtime.demo
+
+bench: venv
+	$(PY) bench/bench_runtime.py
+
+extension: venv
+	$(PY) "$(BLENDER_EXT)" validate --valid-tags "$(BLENDER_TAGS)" .
+	mkdir -p "$(DIST)"
+	$(PY) "$(BLENDER_EXT)" build --valid-tags "$(BLENDER_TAGS)" --source-dir . --output-dir "$(DIST)"
+
+clean:
+	rm -rf "$(DIST)" build out .pytest_cache .ruff_cache
+	find . -path "./$(VENV)" -prune -o -type d -name __pycache__ -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf "$(VENV)"

@@ -1,0 +1,55 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The bpy layer of S2AG for Blender. Everything that imports bpy lives here.
+
+For now it registers the add-on preferences, which say which inference engine
+the runtime (``model_runtime``, bpy-free) will use. The panels and operators
+come later.
+"""
+
+import bpy
+
+# `__package__` is "<root>.s2ag_blender": "bl_ext.<repo>.s2ag.s2ag_blender" inside Blender.
+_SUFFIX = ".s2ag_blender"
+ADDON_ID = __package__[: -len(_SUFFIX)] if __package__.endswith(_SUFFIX) else __package__
+
+
+def runtime_engine_name() -> str:
+    """The engine the runtime will run the network on: "torch", "numpy" or "unknown".
+
+    Imported lazily, from the copy of ``model_runtime`` that sits beside this package.
+    """
+    try:
+        from ..model_runtime import backend
+    except ImportError:
+        return "unknown"
+    engine_name = getattr(backend, "engine_name", None)
+    if engine_name is None:
+        return "unknown"
+    return str(engine_name())
+
+
+class S2AG_AddonPreferences(bpy.types.AddonPreferences):
+    bl_idname = ADDON_ID
+
+    def draw(self, context):
+        layout = self.layout
+        try:
+            engine = runtime_engine_name()
+        except Exception as ex:  # a broken torch install must not break the preferences
+            engine = f"unknown ({type(ex).__name__}: {ex})"
+        layout.label(text=f"Inference engine: {engine}")
+        if engine == "numpy":
+            layout.label(text="torch is not importable here; the numpy engine runs the network")
+
+
+_classes = (S2AG_AddonPreferences,)
+
+
+def register():
+    for cls in _classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(_classes):
+        bpy.utils.unregister_class(cls)
