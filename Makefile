@@ -16,8 +16,9 @@ DIST ?= dist
 
 # torch==2.13.0 matters: that CPU build lies on the development and CI machines' disk,
 # any other version downloads a multi-GB CUDA build.
-PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile pytest ruff
-VENV_STAMP := $(VENV)/.s2ag-packages-installed
+PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile safetensors pytest ruff
+# The stamp names the package list, so a changed list reinstalls.
+VENV_STAMP := $(VENV)/.s2ag-packages-$(shell echo "$(PIP_PACKAGES)" | md5sum | cut -c1-8)
 
 # espeak-ng/sox/ffmpeg for speech tools; the rest is what bpy needs to import and render headless.
 SYSDEPS := espeak-ng sox ffmpeg libegl1 libegl-mesa0 libgl1-mesa-dri libxrender1 \

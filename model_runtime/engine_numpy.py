@@ -23,6 +23,15 @@ def _f(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=F32)
 
 
+def matmul(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """x (..., D) @ w (D, O) as one 2-D product.
+
+    numpy only hands C-ordered 2-D operands to BLAS; a stacked or transposed x
+    falls back to a loop that is 20x slower, so flatten (copying if needed) first.
+    """
+    return (x.reshape(-1, x.shape[-1]) @ w).reshape(x.shape[:-1] + (w.shape[1],))
+
+
 def leaky_relu(x: np.ndarray, slope: float) -> np.ndarray:
     return np.where(x > 0, x, x * F32(slope))
 
@@ -77,7 +86,7 @@ class Linear:
         self.b = _f(t[f"{prefix}.bias"])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        return x @ self.w + self.b
+        return matmul(x, self.w) + self.b
 
 
 class GRU:
@@ -104,7 +113,7 @@ class GRU:
                 # b_hr and b_hz add straight onto the input part; b_hn sits inside r * (...)
                 b_in = b_ih.copy()
                 b_in[:2 * hidden] += b_hh[:2 * hidden]
-                dirs.append((w_ih.T, b_in, _f(w_hh.T), _f(b_hh[2 * hidden:])))
+                dirs.append((w_ih.T, b_in, _f(w_hh), _f(b_hh[2 * hidden:, None])))
             # both directions' input projections in one product: (D, 6H)
             w_in = _f(np.concatenate([dirs[0][0], dirs[1][0]], axis=1))
             b_in = _f(np.concatenate([dirs[0][1], dirs[1][1]]))
@@ -117,26 +126,28 @@ class GRU:
         """x (B, T, D) -> (B, T, 2H). `first_projection` replaces layer 0's x @ W + b."""
         for i, (w_in, b_in, dirs) in enumerate(self.layers):
             proj = first_projection if (i == 0 and first_projection is not None) else \
-                x @ w_in + b_in
+                matmul(x, w_in) + b_in
             x = np.concatenate([self._run(proj[..., :3 * self.hidden], *dirs[0], False),
                                 self._run(proj[..., 3 * self.hidden:], *dirs[1], True)], axis=2)
         return x
 
     def _run(self, proj, w_hh, b_hn_half, reverse):
+        # Time-major with the batch last: each step is W_hh (3H, H) @ h (H, B), the layout
+        # OpenBLAS runs fastest for the few samples of a batch, and every slice is contiguous.
         b, steps, _ = proj.shape
         hid = self.hidden
-        h = np.zeros((b, hid), F32)
-        out = np.empty((b, steps, hid), F32)
-        order = range(steps - 1, -1, -1) if reverse else range(steps)
-        for s in order:
-            g = proj[:, s]
-            gh = h @ w_hh
-            rz1 = np.tanh(g[:, :2 * hid] + gh[:, :2 * hid])
+        proj = np.ascontiguousarray(proj.transpose(1, 2, 0))   # (T, 3H, B)
+        h = np.zeros((hid, b), F32)
+        out = np.empty((steps, hid, b), F32)
+        for s in (range(steps - 1, -1, -1) if reverse else range(steps)):
+            g = proj[s]
+            gh = w_hh @ h
+            rz1 = np.tanh(g[:2 * hid] + gh[:2 * hid])
             rz1 += 1.0                                   # 2 * sigmoid for r and z
-            n = np.tanh(g[:, 2 * hid:] + rz1[:, :hid] * (gh[:, 2 * hid:] + b_hn_half))
-            h = n + (h - n) * rz1[:, hid:] * F32(0.5)   # (1 - z) n + z h
-            out[:, s] = h
-        return out
+            n = np.tanh(g[2 * hid:] + rz1[:hid] * (gh[2 * hid:] + b_hn_half))
+            h = n + (h - n) * rz1[hid:] * F32(0.5)      # (1 - z) n + z h
+            out[s] = h
+        return out.transpose(2, 0, 1)
 
 
 # ------------------------------------------------------------------------- encoders
@@ -235,7 +246,7 @@ class STGraphConv:
         win = sliding_window_view(hp, (self.kt, self.kv), axis=(2, 3))  # (N, C, T, V, kt, kv)
         cols = win.transpose(0, 2, 3, 1, 4, 5).reshape(n * steps * v, -1)
         h = (cols @ self.w2 + self.b2).reshape(n, steps, v, -1).transpose(0, 3, 1, 2)
-        res = (x.transpose(0, 2, 3, 1) @ self.res + self.res_b).transpose(0, 3, 1, 2)
+        res = (matmul(x.transpose(0, 2, 3, 1), self.res) + self.res_b).transpose(0, 3, 1, 2)
         return leaky_relu(self.bn3(h) + self.bn_res(res), 0.01)
 
 
@@ -298,7 +309,7 @@ class NumpyGenerator:
 
     def project_speech(self, speech: np.ndarray) -> np.ndarray:
         """The speech part of the GRU's first input projection, for many windows at once."""
-        return speech @ self.w_speech
+        return matmul(speech, self.w_speech)
 
     def speaker_style(self, vid_indices) -> tuple[np.ndarray, np.ndarray]:
         s = self.speaker_linear(self.speaker_table[np.asarray(vid_indices)])
@@ -309,7 +320,8 @@ class NumpyGenerator:
         pre_seq = _f(pre_seq)
         pose = pre_seq if self.aff_encoder is None else \
             self.aff_encoder(pre_seq[..., :self.cfg.pose_dim])
-        proj = pose @ self.w_pose + speech_projection + (_f(z) @ self.w_z + self.gru_b0)[:, None]
+        proj = (matmul(pose, self.w_pose) + speech_projection
+                + (_f(z) @ self.w_z + self.gru_b0)[:, None])
         h = self.gru(None, first_projection=proj)
         hid = self.cfg.gru_hidden
         h = h[..., :hid] + h[..., hid:]

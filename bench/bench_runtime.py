@@ -1,0 +1,182 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Runtime benchmark: features + synthesis for 60 s of real speech, training throughput,
+and peak memory for 30 minutes of speech. Prints tables; run by hand (`make bench`).
+
+    python bench/bench_runtime.py [--repeats 3] [--skip-memory] [--skip-training]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from model_runtime import audio, backend  # noqa: E402
+from model_runtime.align import align_words  # noqa: E402
+from model_runtime.config import preset  # noqa: E402
+from model_runtime.skeleton import TED_MEAN_DIR_VEC  # noqa: E402
+from model_runtime.synthesis import Style, synthesize  # noqa: E402
+from model_runtime.text import TimedWord, Vocab, tokenize  # noqa: E402
+
+SPEECH = REPO.parent / "shared" / "data" / "speech"
+
+
+def real_speech(seconds: float):
+    """The shared public-domain clips back to back (16 kHz), with their words aligned."""
+    manifest = json.loads((SPEECH / "manifest.json").read_text())
+    wav, words, offset = [], [], 0.0
+    while offset < seconds:
+        for clip in manifest["clips"]:
+            x, _ = audio.load_speech(SPEECH / clip["path"])
+            timed = align_words(clip["transcript"], x)
+            words += [TimedWord(w.word, w.start + offset, w.end + offset) for w in timed]
+            wav.append(x)
+            offset += len(x) / 16000
+            if offset >= seconds:
+                break
+    wav = np.concatenate(wav)[:int(seconds * 16000)]
+    return wav, [w for w in words if w.start < seconds]
+
+
+def random_model(name: str, vocab: Vocab, variant: str = "s2ag"):
+    import torch
+
+    from model_runtime.model_torch import PoseGenerator, canonical_tensors
+    torch.manual_seed(0)
+    cfg = preset(name, n_words=len(vocab), n_speakers=8, variant=variant)
+    return cfg, canonical_tensors(PoseGenerator(cfg).eval())
+
+
+def time_synthesis(engine, wav, words, vocab, k, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        synthesize(engine, wav, words, vocab, TED_MEAN_DIR_VEC, n_samples=k, style=Style(seed=1))
+        times.append(time.perf_counter() - t0)
+    return min(times), statistics.median(times)
+
+
+def synthesis_table(repeats: int):
+    wav, words = real_speech(60.0)
+    vocab = Vocab.from_words(tokenize(" ".join(w.word for w in words)))
+    targets = {("numpy", "paper", 8): 0.6, ("numpy", "paper", 1): 0.25,
+               ("numpy", "compact", 8): 0.1}
+    print(f"\n60 s of real speech ({len(words)} words), features + synthesis, seconds "
+          f"(best / median of {repeats})")
+    print(f"{'engine':7} {'preset':8} {'K':>2} {'best':>7} {'median':>7} {'target':>7}  ok")
+    rows = []
+    for name in ("paper", "compact"):
+        cfg, tensors = random_model(name, vocab)
+        for engine_name in ("numpy", "torch"):
+            engine = backend.load_engine(cfg, tensors, engine_name)
+            synthesize(engine, wav[:48000], words, vocab, TED_MEAN_DIR_VEC)  # warm-up
+            for k in (1, 8):
+                best, med = time_synthesis(engine, wav, words, vocab, k, repeats)
+                target = targets.get((engine_name, name, k))
+                ok = "" if target is None else ("yes" if best <= target else "NO")
+                tgt = f"{target:7.2f}" if target else f"{'-':>7}"
+                print(f"{engine_name:7} {name:8} {k:2d} {best:7.3f} {med:7.3f} {tgt}  {ok}")
+                rows.append((engine_name, name, k, best, med))
+    return rows
+
+
+def training_table(batch: int = 128, steps: int = 3):
+    import torch
+
+    from model_runtime.training_step import Batch, S2AGTrainer
+    print(f"\nOne training step (generator + discriminator, batch {batch}, CPU, "
+          f"{torch.get_num_threads()} threads)")
+    print(f"{'preset':8} {'s/step':>8} {'windows/s':>10}")
+    for name in ("paper", "compact"):
+        cfg = preset(name, n_words=2000, n_speakers=8)
+        trainer = S2AGTrainer(cfg)
+        g = torch.Generator().manual_seed(0)
+        pre = torch.zeros(batch, 34, 28)
+        pre[:, :4, :27] = torch.randn(batch, 4, 27, generator=g) * 0.2
+        pre[:, :4, 27] = 1
+        b = Batch(pre, torch.randint(0, 2000, (batch, 34), generator=g),
+                  torch.randn(batch, 37, 71, generator=g) * 0.05,
+                  torch.randint(0, 8, (batch,), generator=g),
+                  torch.randn(batch, 34, 27, generator=g) * 0.2)
+        trainer.step(b)  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            trainer.step(b)
+        dt = (time.perf_counter() - t0) / steps
+        print(f"{name:8} {dt:8.2f} {batch / dt:10.1f}")
+
+
+def memory_table():
+    """Peak traced allocations during synthesis, for 1 and 30 minutes (numpy engine)."""
+    wav, words = real_speech(60.0)
+    vocab = Vocab.from_words(tokenize(" ".join(w.word for w in words)))
+    print("\nPeak memory during synthesis (numpy engine, traced allocations, MB)")
+    print(f"{'preset':8} {'speech':>7} {'K':>2} {'input':>7} {'output':>7} {'peak':>7} "
+          f"{'working':>8} {'seconds':>8}")
+    for name in ("paper", "compact"):
+        cfg, tensors = random_model(name, vocab)
+        engine = backend.NumpyEngine(cfg, tensors)
+        for minutes in (1, 30):
+            long_wav = np.tile(wav, minutes)
+            long_words = [TimedWord(w.word, w.start + 60 * m, w.end + 60 * m)
+                          for m in range(minutes) for w in words]
+            k = 8
+            tracemalloc.start()
+            t0 = time.perf_counter()
+            motion = synthesize(engine, long_wav, long_words, vocab, TED_MEAN_DIR_VEC,
+                                n_samples=k)
+            seconds = time.perf_counter() - t0
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            out_mb = motion.dir_vec.nbytes / 2**20
+            in_mb = long_wav.nbytes / 2**20
+            working = peak / 2**20 - out_mb
+            print(f"{name:8} {minutes:5d} m {k:2d} {in_mb:7.1f} {out_mb:7.1f} "
+                  f"{peak / 2**20:7.1f} {working:8.1f} {seconds:8.1f}")
+
+
+def environment():
+    info = f"python {platform.python_version()}, numpy {np.__version__}"
+    try:
+        import threadpoolctl
+        blas = threadpoolctl.threadpool_info()
+        info += ", " + ", ".join(f"{b['internal_api']} {b.get('architecture')} "
+                                 f"x{b['num_threads']}" for b in blas if b["user_api"] == "blas")
+    except ImportError:
+        pass
+    try:
+        import torch
+        info += f", torch {torch.__version__} ({torch.get_num_threads()} threads)"
+    except ImportError:
+        pass
+    env = {k: v for k, v in os.environ.items() if k.startswith(("OPENBLAS", "OMP_", "MKL_"))}
+    return info + (f", env {env}" if env else "") + f", {os.cpu_count()} cores"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-training", action="store_true")
+    ap.add_argument("--skip-memory", action="store_true")
+    args = ap.parse_args()
+    print(environment())
+    synthesis_table(args.repeats)
+    if not args.skip_training:
+        training_table()
+    if not args.skip_memory:
+        memory_table()
+
+
+if __name__ == "__main__":
+    main()

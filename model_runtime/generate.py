@@ -1,0 +1,72 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One call from speech and text to motion: what the add-on, the CLI and the demo use.
+
+    speech (wav path or samples) + text (timed words, or plain text to align)
+      -> features -> engine (torch or numpy) -> long synthesis -> Motion
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import align, audio, backend, synthesis
+from .errors import S2AGInputError
+from .synthesis import Motion, Style
+from .text import Vocab, as_timed_word, tokenize
+from .weights import ModelBundle
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+ASSETS_DIR = Path(__file__).resolve().parent / "assets"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "s2ag_compact.safetensors"
+
+
+@dataclass
+class Request:
+    """What to animate and how."""
+
+    speech: str | Path | np.ndarray        # a WAV path, or mono samples at `sample_rate`
+    text: str | list | None = None         # plain text (aligned automatically) or timed words
+    sample_rate: int = 16000               # only for samples given as an array
+    n_samples: int = 1                     # style samples (K takes from one pass)
+    style: Style | None = None
+    seed_pose: np.ndarray | None = None    # (27,) or (4, 27) unit directions, TED frame
+    line_timings: list | None = None       # [(start_s, end_s, text)] from subtitles
+
+
+def load_speech(speech, sample_rate: int = 16000) -> np.ndarray:
+    if isinstance(speech, (str, Path)):
+        return audio.load_speech(speech)[0]
+    signal = audio.as_mono_float(speech)
+    audio.validate_speech(signal, sample_rate)
+    return audio.to_16k(signal, sample_rate)
+
+
+def timed_words(text, wav16k: np.ndarray, line_timings=None) -> list:
+    """Timed words as given, or plain text / subtitle lines aligned over the speech."""
+    if line_timings:
+        return align.align_words(text, wav16k, line_timings=line_timings)
+    if text is None or (isinstance(text, str) and not tokenize(text)):
+        raise S2AGInputError("there is no text: give the transcript of the speech (plain text "
+                             "is aligned automatically)")
+    if isinstance(text, str):
+        return align.align_words(text, wav16k)
+    words = [as_timed_word(w) for w in text]
+    duration = len(wav16k) / synthesis.SAMPLE_RATE
+    if words and min(w.start for w in words) >= duration:
+        raise S2AGInputError(f"the text's timings start at {words[0].start:.2f} s, after the "
+                             f"speech ends ({duration:.2f} s): check that they belong together")
+    return [type(w)(w.word.lower(), w.start, w.end) for w in words]
+
+
+def generate(bundle: ModelBundle, request: Request, engine=None, progress=None,
+             cancelled=None) -> Motion | None:
+    """Run the whole chain. Pass an engine from `backend.load_engine` to reuse it across calls."""
+    wav16k = load_speech(request.speech, request.sample_rate)
+    words = timed_words(request.text, wav16k, request.line_timings)
+    engine = engine or backend.load_engine(bundle.config, bundle.generator)
+    return synthesis.synthesize(engine, wav16k, words, Vocab.from_list(bundle.vocab),
+                                bundle.mean_dir_vec, request.n_samples, request.style,
+                                request.seed_pose, progress=progress, cancelled=cancelled)

@@ -1,0 +1,109 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One adversarial training step of S2AG: the objective and optimisers of the reference.
+
+Generator loss = 500 * Huber + 5 * non-saturating GAN + 0.1 * speaker KLD
+               + 0.05 * diversity term;  discriminator loss = binary cross-entropy.
+Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch.nn import functional as F
+
+from .config import ModelConfig
+from .model_torch import PoseGenerator, build_discriminator
+
+LOG_EPS = 1e-8
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    regression: float = 500.0
+    gan: float = 5.0
+    kld: float = 0.1
+    diversity: float = 0.05
+
+
+@dataclass
+class Batch:
+    """One batch of windows: seeds (B, 34, 28), word ids (B, 34), audio, speaker ids, targets."""
+
+    pre_seq: torch.Tensor
+    words: torch.Tensor
+    audio: torch.Tensor
+    speakers: torch.Tensor
+    target: torch.Tensor       # (B, 34, 27) direction vectors minus the mean
+
+    def to(self, device):
+        return Batch(*(t.to(device) for t in (self.pre_seq, self.words, self.audio,
+                                               self.speakers, self.target)))
+
+
+def huber(a, b, beta):
+    """The reference's scaled smooth L1: smooth_l1(a / beta, b / beta) * beta."""
+    return F.smooth_l1_loss(a / beta, b / beta) * beta
+
+
+def diversity_term(out, out_other, z, z_other):
+    """Reward outputs that differ when the speaker z differs (reference, beta 0.05)."""
+    beta = 0.05
+    pose = (F.smooth_l1_loss(out / beta, out_other.detach() / beta, reduction="none") * beta)
+    pose = pose.sum(dim=(1, 2))
+    z_dist = F.l1_loss(z.detach(), z_other.detach(), reduction="none").mean(dim=1)
+    return torch.clamp(-(pose / (z_dist + 1e-5)), min=-1000).mean()
+
+
+def kld(mu, log_var):
+    return -0.5 * torch.mean(1 + log_var - mu.pow(2) - log_var.exp())
+
+
+class S2AGTrainer:
+    """Holds the two networks and their optimisers; `step(batch)` returns the losses."""
+
+    def __init__(self, cfg: ModelConfig, device: str = "cpu", weights: LossWeights = LossWeights(),
+                 gan_warmup_steps: int = 0):
+        self.cfg, self.device, self.w = cfg, device, weights
+        self.gen = PoseGenerator(cfg).to(device)
+        self.disc = build_discriminator(cfg).to(device)
+        self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=5e-4, betas=(0.5, 0.999))
+        self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=1e-4, betas=(0.5, 0.999))
+        self.gan_warmup_steps = gan_warmup_steps
+        self.steps = 0
+
+    def step(self, batch: Batch) -> dict:
+        self.gen.train()
+        self.disc.train()
+        b = batch.to(self.device)
+        use_gan = self.steps >= self.gan_warmup_steps
+        losses = {}
+        if use_gan:
+            with torch.no_grad():
+                fake = self.gen(b.pre_seq, b.words, b.audio, b.speakers)[0]
+            d_real, d_fake = self.disc(b.target), self.disc(fake)
+            d_loss = -torch.mean(torch.log(d_real + LOG_EPS) + torch.log(1 - d_fake + LOG_EPS))
+            self.opt_d.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self.opt_d.step()
+            losses["disc"] = d_loss.item()
+
+        out, z, mu, log_var = self.gen(b.pre_seq, b.words, b.audio, b.speakers)
+        regression = huber(out, b.target, 0.1)
+        other = b.speakers[torch.randperm(len(b.speakers), device=b.speakers.device)]
+        out_other, z_other, _, _ = self.gen(b.pre_seq, b.words, b.audio, other)
+        div = diversity_term(out, out_other, z, z_other)
+        k = kld(mu, log_var)
+        loss = self.w.regression * regression + self.w.kld * k + self.w.diversity * div
+        if use_gan:
+            gen_gan = -torch.mean(torch.log(self.disc(out) + LOG_EPS))
+            loss = loss + self.w.gan * gen_gan
+            losses["gan"] = gen_gan.item()
+        self.opt_g.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt_g.step()
+        self.steps += 1
+        losses.update(huber=regression.item(), kld=k.item(), diversity=div.item(),
+                      total=loss.item())
+        return losses
