@@ -32,9 +32,19 @@ BPY_FILE = $(shell $(PY) -c 'import importlib.util, pathlib; \
 BLENDER_EXT = $(call BPY_FILE,scripts/addons_core/bl_pkg/cli/blender_ext.py)
 BLENDER_TAGS = $(call BPY_FILE,scripts/modules/_bpy_internal/extensions/tags.py)
 
+# A second, torch-free environment on numpy 2.x: Blender 5.1+ ships numpy 2, so the numpy
+# engine is tested there too (tests/test_numpy2_engine.py).
+VENV_NP2 ?= .venv-numpy2
+NP2_STAMP := $(VENV_NP2)/.s2ag-numpy2
+
 .PHONY: venv sysdeps test lint demo bench extension clean distclean
 
-venv: $(VENV_STAMP)
+venv: $(VENV_STAMP) $(NP2_STAMP)
+
+$(NP2_STAMP):
+	@if [ ! -x "$(VENV_NP2)/bin/python" ]; then $(PYTHON311) -m venv "$(VENV_NP2)"; fi
+	$(VENV_NP2)/bin/python -m pip install "numpy>=2,<3"
+	@touch "$@"
 
 $(VENV_STAMP):
 	@if [ ! -x "$(VENV)/bin/python" ]; then \
@@ -84,4 +94,4 @@ clean:
 	find . -path "./$(VENV)" -prune -o -type d -name __pycache__ -prune -exec rm -rf {} +
 
 distclean: clean
-	rm -rf "$(VENV)"
+	rm -rf "$(VENV)" "$(VENV_NP2)"
