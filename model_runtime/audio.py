@@ -63,8 +63,10 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
     try:
         with wave.open(str(path), "rb") as reader:
             return _read_pcm_with_wave(reader, path)
-    except (wave.Error, EOFError):
-        pass  # float, extensible, truncated or not a WAV at all: our own parser says which
+    except (wave.Error, EOFError, RuntimeError):
+        # float, extensible, truncated or not a WAV at all (the stdlib raises a bare
+        # RuntimeError on some broken chunk sizes): our own parser says which
+        pass
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise S2AGInputError(

@@ -376,3 +376,21 @@ def test_to_16k_rejects_bad_input():
     with pytest.raises(S2AGInputError, match="floating-point"):
         audio.to_16k(np.zeros(100, np.int16), 22050)
     assert audio.to_16k(np.zeros(0), 22050).shape == (0,)
+
+
+def test_broken_chunk_size_gives_our_error(tmp_path):
+    """The stdlib's wave module raises a bare RuntimeError on this header; we explain it."""
+    import io
+
+    buf = io.BytesIO()
+    with wave.open(buf, "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(16000)
+        w.writeframes(np.zeros(1000, np.int16).tobytes())
+    data = bytearray(buf.getvalue())
+    data[17] = 0xFF  # the fmt chunk's size, now far past the end of the file
+    path = tmp_path / "broken.wav"
+    path.write_bytes(bytes(data))
+    with pytest.raises(S2AGInputError, match="broken.wav"):
+        audio.load_speech(path)
