@@ -1,9 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The bpy layer of S2AG for Blender. Everything that imports bpy lives here.
 
-For now it registers the add-on preferences, which say which inference engine
-the runtime (``model_runtime``, bpy-free) will use. The panels and operators
-come later.
+It registers the add-on preferences (which say which inference engine the
+runtime, ``model_runtime``, will use), the settings on ``scene.s2ag``, the
+``s2ag.*`` operators and the S2AG tab of the 3D Viewport's sidebar. The work
+itself is done by the bpy-free runtime; these modules only read and write
+Blender data.
 """
 
 import bpy
@@ -42,14 +44,25 @@ class S2AG_AddonPreferences(bpy.types.AddonPreferences):
             layout.label(text="torch is not importable here; the numpy engine runs the network")
 
 
-_classes = (S2AG_AddonPreferences,)
+def _classes():
+    from . import operators, panel, properties
+
+    return (S2AG_AddonPreferences, *properties.classes, *operators.classes, *panel.classes)
 
 
 def register():
-    for cls in _classes:
+    from . import properties
+
+    for cls in _classes():
         bpy.utils.register_class(cls)
+    properties.register_props()
 
 
 def unregister():
-    for cls in reversed(_classes):
+    from . import operators, properties, weights_cache
+
+    operators.cancel_running()
+    properties.unregister_props()
+    for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)
+    weights_cache.clear()

@@ -1,0 +1,218 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The animate pipeline in three steps, so the modal and the synchronous paths share it.
+
+    prepare(context)        main thread: read and check every input -> Job (nothing changes)
+    run(job, ...)           any thread, no bpy: speech + text -> Motion
+    write(context, job, m)  main thread: K takes as actions; on failure the file is restored
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..model_runtime import backend, retarget, skeleton, subtitles
+from ..model_runtime.bone_map import SLOTS
+from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.generate import Request, generate
+from ..model_runtime.synthesis import FPS as MODEL_FPS
+from ..model_runtime.synthesis import Motion, Style
+from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
+
+
+@dataclass
+class Job:
+    request: Request
+    bundle: object
+    bundle_key: tuple
+    engine_choice: str
+    obj_name: str
+    rig_rest: retarget.RigRest
+    mapping: dict                  # slot -> bone, mapped slots only
+    frame: np.ndarray              # (3, 3) the rig's character frame in world space
+    base_quats: dict               # bone -> (4,) the rig's current rotations
+    frame_start: int
+    fps: tuple                     # (scene fps, fps_base)
+    take_names: list
+    expressiveness: float
+    mirror: bool
+    nla: bool
+    chosen_sample: int
+    warnings: list = field(default_factory=list)
+    detected_mapping: dict | None = None   # stored in the panel when the run succeeds
+
+
+def take_name(audio_name: str, style_name: str, index: int) -> str:
+    return f"{audio_name} S2AG style {style_name} take {index}"
+
+
+def _weights(settings):
+    path = weights_cache.weights_file(bpy.path.abspath(settings.weights_path)
+                                      if settings.weights_path else "")
+    return weights_cache.bundle_for(path)
+
+
+def _style(settings, bundle) -> tuple[Style, str]:
+    try:
+        speaker = int(settings.style)
+    except (TypeError, ValueError):  # the stored choice is not in this file's list
+        speaker = 0
+    if not 0 <= speaker < len(bundle.speakers):
+        speaker = 0
+    style = Style(speaker=speaker, variation=float(settings.variation), seed=int(settings.seed))
+    return style, bundle.speakers[speaker]
+
+
+def _pose_at(scene, obj, frame: int) -> dict:
+    """The rig's rotations at `frame`; the playhead is put back where it was."""
+    animated = obj.animation_data is not None and (
+        obj.animation_data.action is not None or len(obj.animation_data.nla_tracks))
+    if not animated or scene.frame_current == frame:
+        return keyframes.current_pose_quats(obj)
+    here, sub = scene.frame_current, scene.frame_subframe
+    scene.frame_set(frame)
+    try:
+        return keyframes.current_pose_quats(obj)
+    finally:
+        scene.frame_set(here, subframe=sub)
+
+
+def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
+    """(mapped slots, warnings, the detected mapping when the panel's list was empty)."""
+    detected = None if len(settings.bone_map) else rig.detect_mapping(obj)
+    full, notes = (detected, []) if detected else rig.mapping_from_settings(obj, settings)
+    mapped = {s: b for s, b in full.items() if b}
+    missing = [s for s in SLOTS if s not in mapped]
+    if not mapped:
+        raise S2AGInputError(f"none of the model's joints is mapped to a bone of "
+                             f"'{obj.name}': use Detect Bones or pick the bones in the S2AG "
+                             "panel's mapping list")
+    warnings = []
+    if missing:
+        warnings.append(f"'{obj.name}' has no bone mapped for {', '.join(missing)}: those "
+                        "joints are not animated (map them in the S2AG panel to add them)")
+    if notes:
+        warnings.append("ignored mapping rows: " + "; ".join(notes))
+    return mapped, warnings, detected
+
+
+def prepare(context) -> Job:
+    """Read and check everything on the main thread; raises S2AGInputError, changes nothing."""
+    scene = context.scene
+    settings = scene.s2ag
+    obj = rig.target_armature(context, settings)
+    mapping, warnings, detected = _mapping(obj, settings)
+    key, bundle = _weights(settings)
+    backend.engine_name(settings.engine)  # a missing torch fails now; it loads in run()
+    speech = audio_source.gather(scene, settings)
+    track = text_sources.gather(scene, settings, speech.start_frame)
+    track = subtitles.check_against_audio(track, speech.duration_s)
+    at_strip = settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'
+    frame_start = speech.start_frame if at_strip else scene.frame_current
+    rest = keyframes.rig_rest_from_object(obj)
+    frame = retarget.character_frame(rest, mapping)
+    base = keyframes.current_pose_quats(obj)
+    seed = retarget.seed_pose_directions(rest, mapping, _pose_at(scene, obj, frame_start),
+                                         bundle.mean_dir_vec, frame)
+    style, style_name = _style(settings, bundle)
+    k = int(settings.n_samples)
+    request = Request(speech=speech.samples, sample_rate=16000, n_samples=k, style=style,
+                      seed_pose=seed, **track.request_fields())
+    return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=settings.engine,
+               obj_name=obj.name, rig_rest=rest, mapping=mapping, frame=frame,
+               base_quats=base, frame_start=int(frame_start),
+               fps=(scene.render.fps, scene.render.fps_base),
+               take_names=[take_name(speech.name, style_name, i) for i in range(k)],
+               expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
+               nla=bool(settings.push_to_nla),
+               chosen_sample=min(int(settings.style_sample), k - 1),
+               warnings=warnings, detected_mapping=detected)
+
+
+def run(job: Job, progress=None, cancelled=None) -> Motion | None:
+    """Generation proper: bpy-free, so the modal operator runs it in a worker thread."""
+    engine = weights_cache.engine_for(job.bundle_key, job.bundle, job.engine_choice)
+    return generate(job.bundle, job.request, engine=engine, progress=progress,
+                    cancelled=cancelled)
+
+
+def shaped_motion(job: Job, motion: Motion) -> np.ndarray:
+    """(K, F, 9, 3) unit TED directions: Expressiveness, then Mirror, applied."""
+    mean = np.asarray(job.bundle.mean_dir_vec, np.float64).reshape(9, 3)
+    d = motion.trimmed().astype(np.float64).reshape(motion.dir_vec.shape[0], -1, 9, 3)
+    # Scale the offsets from the mean pose, then renormalise: 0 is the mean pose held still.
+    d = mean + job.expressiveness * (d - mean)
+    if job.mirror:
+        d = skeleton.mirror_dir_vec(d)
+    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-8)
+
+
+class _Snapshot:
+    """What writing takes may change, to put back when it fails half-way."""
+
+    def __init__(self, obj, settings):
+        self.actions = set(bpy.data.actions)
+        self.fake_users = {a.name: a.use_fake_user for a in bpy.data.actions}
+        ad = obj.animation_data
+        self.had_anim = ad is not None
+        self.action = ad.action if ad else None
+        self.slot = getattr(ad, "action_slot", None) if ad else None
+        self.tracks = set(t.name for t in ad.nla_tracks) if ad else set()
+        self.modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
+        self.batch = (takes.batch_actions(settings), settings.takes_object)
+        self.bone_map = [(row.slot, row.bone) for row in settings.bone_map]
+
+    def restore(self, obj, settings) -> None:
+        for action in [a for a in bpy.data.actions if a not in self.actions]:
+            bpy.data.actions.remove(action)
+        for action in bpy.data.actions:
+            action.use_fake_user = self.fake_users.get(action.name, action.use_fake_user)
+        ad = obj.animation_data
+        if ad is not None:
+            for track in [t for t in ad.nla_tracks if t.name not in self.tracks]:
+                ad.nla_tracks.remove(track)
+            if not self.had_anim:
+                obj.animation_data_clear()
+            else:
+                ad.action = self.action
+                if self.slot is not None and hasattr(ad, "action_slot"):
+                    ad.action_slot = self.slot
+        for pb in obj.pose.bones:
+            pb.rotation_mode = self.modes.get(pb.name, pb.rotation_mode)
+        takes.record_batch(settings, self.batch[1], self.batch[0])
+        settings.bone_map.clear()
+        for slot, bone in self.bone_map:
+            row = settings.bone_map.add()
+            row.slot, row.bone = slot, bone
+
+
+def write(context, job: Job, motion: Motion) -> list:
+    """Write all K takes, assign the chosen one; all or nothing."""
+    obj = bpy.data.objects.get(job.obj_name)
+    if obj is None or obj.type != 'ARMATURE':
+        raise S2AGInputError(f"the armature '{job.obj_name}' was removed or renamed while the "
+                             "motion was generated; run Animate again")
+    directions = shaped_motion(job, motion)
+    # Rigify limbs default to IK: key their switches to FK so the keyed FK controls move.
+    switches = keyframes.rigify_fk_switches(obj, job.mapping.values())
+    settings = context.scene.s2ag
+    snapshot = _Snapshot(obj, settings)
+    written = []
+    try:
+        for name, take in zip(job.take_names, directions):
+            quats = retarget.retarget_ted(job.rig_rest, job.mapping, take, job.base_quats,
+                                          job.frame)
+            written.append(keyframes.write_take(obj, name, quats, job.frame_start, *job.fps,
+                                                src_fps=MODEL_FPS, nla=job.nla,
+                                                constants=switches))
+        takes.record_batch(settings, obj, written)
+        if job.detected_mapping:
+            rig.fill_settings(settings, job.detected_mapping)
+        settings.style_sample = job.chosen_sample  # its update assigns the take
+        takes.show_sample(settings, job.chosen_sample)
+    except BaseException:
+        snapshot.restore(obj, settings)
+        raise
+    return written

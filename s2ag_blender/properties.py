@@ -1,0 +1,148 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The add-on's settings (`scene.s2ag`) and its run state (`window_manager.s2ag_job`).
+
+Settings live on the scene, so they are saved with the file and undone with it. The run
+state (progress bar, status line) lives on the window manager: it is neither saved nor part
+of an undo step, so watching a run never changes the file.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, PointerProperty, StringProperty)
+
+from . import takes, weights_cache
+
+MAX_SAMPLES = 32
+
+# Blender keeps no reference to the strings an items callback returns: without this list
+# the picker shows garbage once Python frees them.
+_style_items_alive: list = []
+
+
+def _style_items(settings, _context):
+    names = weights_cache.speaker_names(bpy.path.abspath(settings.weights_path)
+                                        if settings.weights_path else "")
+    if names:
+        items = [(str(i), name, f"Speaker style {i} stored in the weights")
+                 for i, name in enumerate(names)]
+    else:
+        items = [("0", "Style 0", "The styles are listed once the weights can be read")]
+    _style_items_alive[:] = items
+    return _style_items_alive
+
+
+def _is_armature(_settings, obj) -> bool:
+    return obj.type == 'ARMATURE'
+
+
+def _style_sample_changed(settings, _context):
+    count = len(takes.batch_actions(settings))
+    if count and settings.style_sample >= count:
+        settings.style_sample = count - 1  # only the takes of the latest batch exist
+        return
+    takes.show_sample(settings, settings.style_sample)
+
+
+class S2AG_BoneSlot(bpy.types.PropertyGroup):
+    """One row of the mapping: a joint slot of the model and the rig bone that follows it."""
+
+    slot: StringProperty(name="Slot", description="The model's joint this bone follows")
+    bone: StringProperty(name="Bone", description="The armature bone driven by this slot "
+                         "(empty: leave it alone)")
+
+
+class S2AG_Take(bpy.types.PropertyGroup):
+    """One take of the latest batch; the pointer keeps unassigned takes alive."""
+
+    action: PointerProperty(type=bpy.types.Action)
+
+
+class S2AG_Settings(bpy.types.PropertyGroup):
+    # --- speech
+    audio_source: EnumProperty(
+        name="Audio", default='STRIP',
+        items=(('STRIP', "Sound Strip", "A sound strip of this scene's sequencer"),
+               ('FILE', "File", "A sound file on disk (keys start at the playhead)")))
+    sound_strip: StringProperty(name="Sound Strip", description="The sound strip to animate "
+                                "(empty: the scene's only sound strip)")
+    audio_file: StringProperty(name="Audio File", subtype='FILE_PATH',
+                               description="A sound file Blender can play")
+    start_at: EnumProperty(
+        name="Start", default='STRIP',
+        items=(('STRIP', "Strip Start", "Keys start at the sound strip's first frame"),
+               ('PLAYHEAD', "Playhead", "Keys start at the current frame")))
+
+    # --- text
+    text_source: EnumProperty(
+        name="Text", default='STRIPS',
+        items=(('STRIPS', "Text Strips", "The scene's text strips, timed as they lie"),
+               ('FILE', "File", "A transcript (.txt), subtitles (.srt, .vtt) or word timings "
+                "(.json as Whisper writes it); untimed text is aligned automatically"),
+               ('TEXT_BLOCK', "Text Block", "A text in the Text Editor (plain, SRT or VTT)")))
+    text_channel: IntProperty(name="Channel", min=0, max=128, default=0,
+                              description="Only text strips in this channel (0: all channels)")
+    text_file: StringProperty(name="Text File", subtype='FILE_PATH')
+    text_block: PointerProperty(name="Text Block", type=bpy.types.Text)
+
+    # --- rig
+    target: PointerProperty(name="Armature", type=bpy.types.Object, poll=_is_armature,
+                            description="The rig to animate (empty: the active object)")
+    bone_map: CollectionProperty(type=S2AG_BoneSlot)
+    bone_map_index: IntProperty(name="Active Slot")
+
+    # --- style
+    n_samples: IntProperty(name="Style Samples", default=8, min=1, max=MAX_SAMPLES,
+                           description="How many takes one run makes (one batched pass)")
+    style_sample: IntProperty(name="Style Sample", default=0, min=0, max=MAX_SAMPLES - 1,
+                              update=_style_sample_changed,
+                              description="Which take of the latest run the rig plays")
+    seed: IntProperty(name="Seed", default=0, min=0,
+                      description="The same seed gives the same takes")
+    variation: FloatProperty(name="Variation", default=1.0, min=0.0, soft_max=2.0,
+                             description="How far the takes stray from the style "
+                             "(0: the style's mean)")
+    style: EnumProperty(name="Style", items=_style_items,
+                        description="A speaker style stored in the weights")
+    expressiveness: FloatProperty(name="Expressiveness", default=1.0, min=0.0, soft_max=2.0,
+                                  description="Scales the motion around the mean pose "
+                                  "(1: as generated)")
+    mirror: BoolProperty(name="Mirror", default=False,
+                         description="Swap the character's left and right")
+
+    # --- model and output
+    weights_path: StringProperty(name="Weights", subtype='FILE_PATH',
+                                 description="A .safetensors weights file or the authors' "
+                                 "checkpoint (empty: the bundled weights)")
+    engine: EnumProperty(
+        name="Engine", default='auto',
+        items=(('auto', "Auto", "torch when installed, else numpy"),
+               ('numpy', "NumPy", "Runs everywhere, no extra packages"),
+               ('torch', "PyTorch", "Needs torch installed in Blender's Python")))
+    push_to_nla: BoolProperty(name="Push to NLA", default=False,
+                              description="Also put each take on its own NLA strip")
+
+    # --- the latest batch
+    takes: CollectionProperty(type=S2AG_Take)
+    takes_object: PointerProperty(type=bpy.types.Object,
+                                  description="The rig the latest batch was made for")
+
+
+class S2AG_JobState(bpy.types.PropertyGroup):
+    running: BoolProperty(default=False)
+    progress: FloatProperty(default=0.0, min=0.0, max=1.0, subtype='FACTOR')
+    status: StringProperty(default="")
+
+
+classes = (S2AG_BoneSlot, S2AG_Take, S2AG_Settings, S2AG_JobState)
+
+
+def register_props():
+    bpy.types.Scene.s2ag = PointerProperty(type=S2AG_Settings)
+    bpy.types.WindowManager.s2ag_job = PointerProperty(type=S2AG_JobState)
+
+
+def unregister_props():
+    del bpy.types.WindowManager.s2ag_job
+    del bpy.types.Scene.s2ag

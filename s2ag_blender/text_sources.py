@@ -1,0 +1,58 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The words spoken, from the scene (text strips, a text block) or a file.
+
+The parsing is bpy-free (`model_runtime.subtitles`); this module only collects what Blender
+holds. Text strips become subtitle lines timed from the speech's first frame.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from ..model_runtime import subtitles
+from ..model_runtime.errors import S2AGInputError
+from .audio_source import scene_fps, sequencer_strips
+
+
+def text_strip_lines(scene, speech_start_frame: int, channel: int = 0) -> list:
+    """[(start_s, end_s, text)] of the unmuted text strips (of one channel, or all when 0),
+    in seconds from the speech's first frame."""
+    fps = scene_fps(scene)
+    lines = []
+    for strip in sequencer_strips(scene):
+        if strip.type != 'TEXT' or strip.mute or (channel and strip.channel != channel):
+            continue
+        start = (strip.frame_final_start - speech_start_frame) / fps
+        end = (strip.frame_final_end - speech_start_frame) / fps
+        if end > 0:  # strips wholly before the speech are titles, not its words
+            lines.append((max(start, 0.0), end, strip.text))
+    return lines
+
+
+def gather(scene, settings, speech_start_frame: int) -> subtitles.TextTrack:
+    source = settings.text_source
+    if source == 'STRIPS':
+        channel = settings.text_channel
+        where = f"the text strips of channel {channel}" if channel else "the scene's text strips"
+        lines = text_strip_lines(scene, speech_start_frame, channel)
+        if not lines:
+            raise S2AGInputError(
+                f"there is no text: {where} hold no words over the speech; add text strips "
+                "with the spoken words (Add > Text in the Video Sequencer) or choose a "
+                "transcript or subtitle file in the S2AG panel")
+        return subtitles.lines_track(lines, where)
+    if source == 'TEXT_BLOCK':
+        block = settings.text_block
+        if block is None:
+            raise S2AGInputError("there is no text: no text block is chosen; pick the Blender "
+                                 "text that holds the transcript in the S2AG panel")
+        content = block.as_string()
+        if not content.strip():
+            raise S2AGInputError(f"there is no text: the text block '{block.name}' is empty; "
+                                 "type or paste the transcript into it")
+        return subtitles.parse_text_source(content, block.name)
+    path = bpy.path.abspath(settings.text_file)
+    if not settings.text_file:
+        raise S2AGInputError("there is no text: no transcript or subtitle file is chosen; pick "
+                             "a .txt, .srt, .vtt or word-timing .json file in the S2AG panel")
+    return subtitles.read_text_file(path)

@@ -1,0 +1,71 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Generation in a background thread, talking to the main thread through a queue only.
+
+The task never touches bpy (Blender's data is not thread-safe); the modal operator polls
+`messages()` from a timer on the main thread and writes the results there.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import traceback
+
+from ..model_runtime.errors import S2AGInputError
+
+
+class Worker:
+    """Runs `task(progress, cancelled) -> result` (None when cancelled) once.
+
+    Messages: ("progress", done, total), then one of ("done", result), ("cancelled",)
+    or ("error", message).
+    """
+
+    def __init__(self, task):
+        self._task = task
+        self._queue: queue.Queue = queue.Queue()
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="S2AG generation", daemon=True)
+
+    def start(self) -> Worker:
+        self._thread.start()
+        return self
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    @property
+    def cancel_requested(self) -> bool:
+        return self._cancel.is_set()
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+
+    def messages(self) -> list:
+        """Everything queued so far, without waiting."""
+        out = []
+        while True:
+            try:
+                out.append(self._queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def _progress(self, done: int, total: int) -> None:
+        self._queue.put(("progress", int(done), int(total)))
+
+    def _run(self) -> None:
+        try:
+            result = self._task(self._progress, self._cancel.is_set)
+        except S2AGInputError as exc:
+            self._queue.put(("error", str(exc)))
+        except Exception as exc:  # a bug: say so in the UI instead of dying silently
+            traceback.print_exc()
+            self._queue.put(("error", f"generation failed ({type(exc).__name__}: {exc})"))
+        else:
+            if result is None or self._cancel.is_set():
+                self._queue.put(("cancelled",))
+            else:
+                self._queue.put(("done", result))

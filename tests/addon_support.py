@@ -1,0 +1,55 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Shared by the add-on tests: build the extension zip, run a driver script in bpy.
+
+bpy can be imported once per process and must not see the source tree, so each driver runs
+as ``python -I DRIVER ZIP ARGS...`` with Blender's profile folders in a temporary directory,
+exactly as tests/blender_install_helper.py does, and prints one ``RESULT:`` JSON line.
+"""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bpy_file(rel: str) -> Path:
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or spec.origin is None:
+        raise RuntimeError("bpy is not installed (run `make venv`)")
+    return sorted(Path(spec.origin).parent.glob(f"*/{rel}"))[-1]
+
+
+def build_zip(out_dir: Path, source: Path = REPO) -> Path:
+    """Blender's own builder, as `make extension` runs it."""
+    builder = _bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")
+    tags = _bpy_file("scripts/modules/_bpy_internal/extensions/tags.py")
+    proc = subprocess.run(
+        [sys.executable, str(builder), "build", "--valid-tags", str(tags),
+         "--source-dir", str(source), "--output-dir", str(out_dir)],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stdout + proc.stderr)
+    return sorted(out_dir.glob("*.zip"))[-1]
+
+
+def run_driver(driver: Path, zip_path: Path, tmp_path: Path, *args, timeout=300) -> tuple:
+    """(result dict, log) of one driver run in a fresh bpy process."""
+    profile = {name: tmp_path / name.lower() for name in
+               ("BLENDER_USER_RESOURCES", "BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS")}
+    for folder in profile.values():
+        folder.mkdir(exist_ok=True)
+    env = {**os.environ, **{k: str(v) for k, v in profile.items()}}
+    env.pop("PYTHONPATH", None)
+    env["OMP_NUM_THREADS"] = env.get("OMP_NUM_THREADS", "2")  # a shared 2-core machine
+    proc = subprocess.run([sys.executable, "-I", str(driver), str(zip_path), *map(str, args)],
+                          capture_output=True, text=True, env=env, cwd=tmp_path,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+    log = f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT:")]
+    if proc.returncode != 0 or len(lines) != 1:
+        raise AssertionError(f"driver failed (exit {proc.returncode})\n{log}")
+    return json.loads(lines[0][len("RESULT:"):]), log
