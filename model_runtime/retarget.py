@@ -8,8 +8,11 @@ Conventions, exactly:
 - `RigRest` holds, per bone, its parent and Blender's `bone.matrix_local` (the rest matrix in
   armature space), and the armature object's `matrix_world`.
 - Pose model: Blender's bone chain with default options, location and scale left alone:
-  pose[b] = pose[parent] @ inv(rest[parent]) @ rest[b] @ R(q[b]). Constraints, drivers and bones
-  with `use_inherit_rotation` off are not modelled (keys go on the bones themselves).
+  pose[b] = pose[parent] @ inv(rest[parent]) @ rest[b] @ R(q[b]), a bone inheriting a share
+  `follow` (default 1) of its parent's rotation. Constraints and drivers are not read from
+  plain data; the bpy layer's `keyframes.probe_rig` measures them instead and hands over a
+  RigRest of the mapped bones whose "rest" is their evaluated current pose and whose parents
+  are the bones they really follow (see `compose_on_current`).
 - A bone's direction is its Y axis (head -> tail). Its WORLD direction is
   normalize(M @ pose[b] Y) with M the 3x3 part of matrix_world, so any object rotation, uniform
   or non-uniform scale, mirroring and translation is handled.
@@ -165,16 +168,19 @@ class RigRest:
     rest: np.ndarray           # (N, 4, 4) bone.matrix_local, armature space
     lengths: np.ndarray        # (N,) bone lengths (armature units)
     world: np.ndarray          # (4, 4) the armature object's matrix_world
+    follow: np.ndarray | None = None   # (N,) share of the parent's rotation inherited (1)
 
     @classmethod
     def build(cls, bones: Mapping[str, tuple], world=None) -> RigRest:
-        """bones: name -> (parent name or None, 4x4 matrix_local[, length]); world: 4x4 or None.
+        """bones: name -> (parent, 4x4 matrix_local[, length[, follow]]); world: 4x4 or None.
 
-        Without a length, it is taken as 1 (directions do not depend on it).
+        Without a length, it is taken as 1 (directions do not depend on it). follow (default 1)
+        is the share of its parent's rotation a bone inherits: 1 for plain parenting, 0.5 for a
+        bone held half-way by a constraint (Rigify's neck_follow), 0 for none.
         """
         if not bones:
             raise S2AGInputError("the armature has no bones: add bones or pick another rig")
-        parent_of, mats, lengths = {}, {}, {}
+        parent_of, mats, lengths, follow = {}, {}, {}, {}
         for name, entry in bones.items():
             if not isinstance(name, str):
                 raise S2AGInputError(f"bone names must be strings; got {name!r}")
@@ -191,6 +197,7 @@ class RigRest:
                                      "the armature")
             parent_of[name], mats[name] = parent, mat
             lengths[name] = float(entry[2]) if len(entry) > 2 else 1.0
+            follow[name] = float(entry[3]) if len(entry) > 3 else 1.0
         order = _parents_first(parent_of)
         index = {n: i for i, n in enumerate(order)}
         w = np.eye(4) if world is None else np.asarray(world, np.float64)
@@ -204,7 +211,13 @@ class RigRest:
                                  for n in order),
                    rest=np.stack([mats[n] for n in order]),
                    lengths=np.array([lengths[n] for n in order]),
-                   world=w)
+                   world=w, follow=np.array([follow[n] for n in order]))
+
+    def parent_delta(self, i: int, delta: dict, ident: np.ndarray) -> np.ndarray:
+        """The armature-space rotation bone i inherits from its parent's posed delta."""
+        parent = delta.get(self.parents[i], ident)
+        w = 1.0 if self.follow is None else float(self.follow[i])
+        return parent if w == 1.0 else slerp(ident, parent, np.full(parent.shape[:-1], w))
 
     def index(self, name: str) -> int:
         try:
@@ -390,10 +403,14 @@ def _base(rig: RigRest, base_quats: Mapping | None, lead: tuple) -> dict[int, np
         if name not in rig.names:
             continue  # a pose may hold more bones than the rig snapshot; ignore them
         q = np.asarray(q, np.float64)
-        if q.shape[-1] != 4 or not np.isfinite(q).all() or np.any(np.linalg.norm(q, axis=-1) < 1e-8):
+        bad = not np.isfinite(q).all() or np.any(np.linalg.norm(q, axis=-1) < 1e-8)
+        if q.shape[-1] != 4 or bad:
             raise S2AGInputError(f"bone '{name}': its pose quaternion must be 4 finite, "
                                  "non-zero numbers (w, x, y, z)")
-        out[rig.index(name)] = np.broadcast_to(qnormalize(q), lead + (4,))
+        if q.shape[:-1] and q.shape[:-1] != lead[len(lead) - q.ndim + 1:]:
+            raise S2AGInputError(f"bone '{name}': its pose has shape {q.shape}, which does not "
+                                 f"match the motion's frames {lead}")
+        out[rig.index(name)] = qnormalize(q)   # (4,) stays (4,): constants broadcast later
     return out
 
 
@@ -416,17 +433,18 @@ def retarget(rig: RigRest, mapping: Mapping, targets_world: np.ndarray,
 
     base = _base(rig, base_quats, lead)
     q_rest = rig.rest_quats
-    ident = np.broadcast_to(IDENTITY, lead + (4,))
+    ident = IDENTITY   # constant rotations stay (4,) until a solved bone makes them per-frame
     delta = {}   # armature-space pose rotation relative to rest: pose = delta @ rest
     out = {}
     for i in _with_ancestors(rig, target_of):
         qr = q_rest[i]
-        parent = delta.get(rig.parents[i], ident)
+        parent = rig.parent_delta(i, delta, ident)
         local = base.get(i, ident)
         current = qmul(parent, qmul(qmul(qr, local), qconj(qr)))
         if i in target_of:
-            c = qrotate(current, rig.rest[i, :3, 1])
-            x_axis = qrotate(current, rig.rest[i, :3, 0])
+            shape = target_of[i].shape
+            c = np.broadcast_to(qrotate(current, rig.rest[i, :3, 1]), shape)
+            x_axis = np.broadcast_to(qrotate(current, rig.rest[i, :3, 0]), shape)
             current = qmul(swing_between(c, target_of[i], x_axis), current)
             local_new = qmul(qconj(qr), qmul(qmul(qconj(parent), current), qr))
             out[rig.names[i]] = make_continuous(qnormalize(local_new), base.get(i))
@@ -452,6 +470,17 @@ def retarget_ted(rig: RigRest, mapping: Mapping, dir_vec_ted: np.ndarray,
     return retarget(rig, mapping, targets, base_quats)
 
 
+def compose_on_current(current: Mapping, turns: Mapping) -> dict[str, np.ndarray]:
+    """Whole local rotations from turns solved on a probed rig (whose "rest" is the current
+    pose): key = current[b] (4,) composed with turn (..., F, 4); float32, sign-continuous."""
+    out = {}
+    for b, q in turns.items():
+        now = np.asarray(current[b], np.float64)
+        full = qmul(now, np.asarray(q, np.float64))
+        out[b] = make_continuous(full, now).astype(np.float32)
+    return out
+
+
 def world_directions(rig: RigRest, local_quats: Mapping | None = None,
                      bones=None) -> dict[str, np.ndarray]:
     """Forward kinematics: bone -> unit WORLD direction (..., 3) of its Y axis.
@@ -465,16 +494,17 @@ def world_directions(rig: RigRest, local_quats: Mapping | None = None,
     base = _base(rig, local_quats, lead)
     wanted = [rig.index(b) for b in (rig.names if bones is None else bones)]
     q_rest = rig.rest_quats
-    ident = np.broadcast_to(IDENTITY, lead + (4,))
+    ident = IDENTITY
     m3 = rig.world[:3, :3]
     delta, out = {}, {}
     for i in _with_ancestors(rig, wanted):
         qr = q_rest[i]
         local = base.get(i, ident)
-        delta[i] = qmul(delta.get(rig.parents[i], ident), qmul(qmul(qr, local), qconj(qr)))
+        delta[i] = qmul(rig.parent_delta(i, delta, ident), qmul(qmul(qr, local), qconj(qr)))
     for i in wanted:
         d = qrotate(delta[i], rig.rest[i, :3, 1]) @ m3.T
-        out[rig.names[i]] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        out[rig.names[i]] = np.broadcast_to(d / np.linalg.norm(d, axis=-1, keepdims=True),
+                                            lead + (3,)).copy()
     return out
 
 

@@ -1,6 +1,20 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Takes as Blender Actions: retargeted quaternions written with bulk F-Curve calls.
 
+The add-on's path, per batch of K style samples (dir_vec: (K, F, 27) TED directions):
+
+    mapping = bone_map.detect(names, parents)               # or the user's edited mapping
+    keys = retarget_object(obj, mapping, dir_vec, scene_rate=fps / fps_base)
+    switches = rigify_fk_switches(obj, mapping.values())    # {} on non-Rigify rigs
+    for k in range(K):
+        take = write_take(obj, name_k, {b: q[k] for b, q in keys.items()}, start, fps,
+                          fps_base, src_fps=fps / fps_base, constants=switches)
+    assign_take(obj, chosen_take)                            # or nla=True / push_to_nla
+
+`retarget_object` reads the rig as Blender evaluates it (`probe_rig`), so rigs whose keyed
+bones follow one another through constraints (a generated Rigify rig's FK controls) come out
+as exact as plain bone chains; `seed_for_object` gives the model's seed from the current pose.
+
 - A take is always a NEW Action (`bpy.data.actions.new` makes the name unique: "Take" becomes
   "Take.001" when taken; the returned Action carries the real name). Existing actions and their
   keys are never touched. Takes get a fake user so that the K style samples not assigned to the
@@ -69,6 +83,138 @@ def current_pose_quats(obj, bone_names=None) -> dict[str, np.ndarray]:
     """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
     bones = obj.pose.bones if bone_names is None else [obj.pose.bones[n] for n in bone_names]
     return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64) for pb in bones}
+
+
+# --- the rig as Blender evaluates it (constraints, drivers, inherit options) -----------------
+
+PROBE_AXIS = tuple(np.array([1.0, 2.0, 3.0]) / np.sqrt(14.0))   # no bone's axis in particular
+PROBE_ANGLE = 0.4              # radians
+
+
+def _pose_values(pb) -> tuple:
+    return (pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
+            tuple(pb.rotation_axis_angle), tuple(pb.location), tuple(pb.scale))
+
+
+def _restore_pose_values(pb, values) -> None:
+    (pb.rotation_mode, pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle,
+     pb.location, pb.scale) = values
+
+
+def _evaluated(obj, names) -> dict[str, np.ndarray]:
+    bpy.context.view_layer.update()
+    return {n: np.array(obj.pose.bones[n].matrix, np.float64) for n in names}
+
+
+def _rotation_of(m4: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(m4[:3, :3])   # drop scale (Rigify's copy-scale helpers)
+    return u @ vt
+
+
+def _follow_weight(turn_a: np.ndarray, turn_b: np.ndarray) -> float:
+    """How much of a's test turn b took over: 1 rigid child, 0.5 half-followed, 0 none."""
+    qa, qb = retarget.quat_from_matrix(turn_a), retarget.quat_from_matrix(turn_b)
+    angle_a = 2 * np.arctan2(np.linalg.norm(qa[1:]), qa[0])
+    angle_b = 2 * np.arctan2(np.linalg.norm(qb[1:]), qb[0])
+    if angle_b < 1e-4:
+        return 0.0
+    along = float(np.dot(qa[1:] / np.linalg.norm(qa[1:]), qb[1:] / np.linalg.norm(qb[1:])))
+    return float(np.clip(angle_b * along / angle_a, 0.0, 1.0))
+
+
+def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
+    """The mapped bones as Blender evaluates them now, for `retarget`.
+
+    Returns a RigRest of the mapped bones alone: their "rest" is their evaluated current pose
+    (so constraints, drivers and inherit options are included), their parents the mapped bones
+    they really follow, with how much (found by turning each bone a little and watching the
+    others: on a generated Rigify rig the FK arm follows shoulder.L through ORG/MCH bones, the
+    neck follows the chest by neck_follow, the head none). Also each bone's current local
+    rotation. The pose is put back exactly afterwards.
+    """
+    check_armature(obj)
+    bones = [b for b in dict.fromkeys(mapping.values()) if b]
+    missing = [b for b in bones if b not in obj.pose.bones]
+    if missing:
+        raise S2AGInputError(f"the rig '{obj.name}' has no bone(s) {missing}: detect the bones "
+                             "again or fix the mapping")
+    saved = {b: _pose_values(obj.pose.bones[b]) for b in bones}
+    current = {b: np.array(obj.pose.bones[b].matrix_basis.to_quaternion(), np.float64)
+               for b in bones}
+    from mathutils import Matrix
+    turn = Matrix.Rotation(PROBE_ANGLE, 4, PROBE_AXIS)
+    weights = {}
+    try:
+        before = _evaluated(obj, bones)
+        rot0 = {b: _rotation_of(m) for b, m in before.items()}
+        for a in bones:
+            pb = obj.pose.bones[a]
+            pb.matrix_basis = pb.matrix_basis @ turn
+            after = _evaluated(obj, bones)
+            _restore_pose_values(pb, saved[a])
+            turns = {b: _rotation_of(after[b]) @ rot0[b].T for b in bones}
+            for b in bones:
+                if b != a:
+                    weights[b, a] = _follow_weight(turns[a], turns[b])
+    finally:
+        for b, values in saved.items():
+            _restore_pose_values(obj.pose.bones[b], values)
+        bpy.context.view_layer.update()
+    parents = _followed_parents(bones, weights)
+    rest = {}
+    for b in bones:
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = rot0[b], before[b][:3, 3]
+        parent, w = parents[b]
+        rest[b] = (parent, m, obj.data.bones[b].length, w)
+    return retarget.RigRest.build(rest, np.array(obj.matrix_world, np.float64)), current
+
+
+def _followed_parents(bones, weights) -> dict[str, tuple[str | None, float]]:
+    """Per bone, the mapped bone it follows most closely: the rigidly followed one that itself
+    follows the most others (the nearest in the chain), else the most-followed partial one."""
+    def followed(b, rigid):
+        return [a for a in bones if a != b and weights[b, a] > (0.99 if rigid else 0.05)
+                and weights[a, b] < 0.05]   # mutual following would make a loop
+    out = {}
+    for b in bones:
+        rigid = followed(b, True)
+        if rigid:
+            a = max(rigid, key=lambda a: (len(followed(a, True)), weights[b, a]))
+            out[b] = (a, 1.0)
+            continue
+        partial = followed(b, False)
+        a = max(partial, key=lambda a: weights[b, a]) if partial else None
+        out[b] = (a, weights[b, a] if a else 1.0)
+    return out
+
+
+def retarget_object(obj, mapping, dir_vec_ted, scene_rate: float | None = None,
+                    src_fps: float = 15, frame=None) -> dict[str, np.ndarray]:
+    """Generated TED directions (..., F, 27) -> bone -> (..., N, 4) keys for write_take.
+
+    The path the add-on should use: the rig as evaluated (`probe_rig`), the character frame
+    from its rest pose, directions resampled to scene_rate (then write with src_fps=scene_rate;
+    without it, the keys stay at src_fps). Keys are whole local rotations (current pose
+    composed with the solved turn), sign-continuous. To solve off the main thread, call
+    probe_rig here and, in the worker, retarget.retarget_ted(probed, ...) then
+    retarget.compose_on_current(current, turns): both are plain numpy.
+    """
+    probed, current = probe_rig(obj, mapping)
+    if frame is None:
+        frame = retarget.character_frame(rig_rest_from_object(obj), mapping)
+    turns = retarget.retarget_ted(probed, mapping, dir_vec_ted, None, frame, src_fps,
+                                  scene_rate)
+    return retarget.compose_on_current(current, turns)
+
+
+def seed_for_object(obj, mapping, mean_dir_vec=None, frame=None) -> np.ndarray:
+    """The rig's current (evaluated) pose as the model's (27,) TED seed; unmapped: the mean."""
+    probed, _ = probe_rig(obj, mapping)
+    if frame is None:
+        frame = retarget.character_frame(rig_rest_from_object(obj), mapping)
+    args = () if mean_dir_vec is None else (mean_dir_vec,)
+    return retarget.seed_pose_directions(probed, mapping, {}, *args, frame=frame)
 
 
 def bones_not_in_quaternion_mode(obj, bone_names) -> list[str]:

@@ -29,10 +29,10 @@ class Job:
     bundle_key: tuple
     engine_choice: str
     obj_name: str
-    rig_rest: retarget.RigRest
+    probed: retarget.RigRest       # the mapped bones as Blender evaluates them (constraints too)
     mapping: dict                  # slot -> bone, mapped slots only
     frame: np.ndarray              # (3, 3) the rig's character frame in world space
-    base_quats: dict               # bone -> (4,) the rig's current rotations
+    base_quats: dict               # bone -> (4,) the rig's rotations at the start frame
     frame_start: int
     fps: tuple                     # (scene fps, fps_base)
     take_names: list
@@ -65,18 +65,16 @@ def _style(settings, bundle) -> tuple[Style, str]:
     return style, bundle.speakers[speaker]
 
 
-def _pose_at(scene, obj, frame: int) -> dict:
-    """The rig's rotations at `frame`; the playhead is put back where it was."""
-    animated = obj.animation_data is not None and (
-        obj.animation_data.action is not None or len(obj.animation_data.nla_tracks))
-    if not animated or scene.frame_current == frame:
-        return keyframes.current_pose_quats(obj)
+def _probe_at(scene, obj, mapping, frame: int):
+    """The rig as evaluated at `frame` (keyframes.probe_rig); the playhead is put back."""
     here, sub = scene.frame_current, scene.frame_subframe
-    scene.frame_set(frame)
+    if here != frame:
+        scene.frame_set(frame)
     try:
-        return keyframes.current_pose_quats(obj)
+        return keyframes.probe_rig(obj, mapping)
     finally:
-        scene.frame_set(here, subframe=sub)
+        if here != frame:
+            scene.frame_set(here, subframe=sub)
 
 
 def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
@@ -111,17 +109,17 @@ def prepare(context) -> Job:
     track = subtitles.check_against_audio(track, speech.duration_s)
     at_strip = settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'
     frame_start = speech.start_frame if at_strip else scene.frame_current
-    rest = keyframes.rig_rest_from_object(obj)
-    frame = retarget.character_frame(rest, mapping)
-    base = keyframes.current_pose_quats(obj)
-    seed = retarget.seed_pose_directions(rest, mapping, _pose_at(scene, obj, frame_start),
-                                         bundle.mean_dir_vec, frame)
+    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj), mapping)
+    # Probing measures how the mapped bones really follow each other (constraints, drivers):
+    # the seed and the keys both come from the rig as Blender shows it at the start frame.
+    probed, base = _probe_at(scene, obj, mapping, int(frame_start))
+    seed = retarget.seed_pose_directions(probed, mapping, {}, bundle.mean_dir_vec, frame=frame)
     style, style_name = _style(settings, bundle)
     k = int(settings.n_samples)
     request = Request(speech=speech.samples, sample_rate=16000, n_samples=k, style=style,
                       seed_pose=seed, **track.request_fields())
     return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=settings.engine,
-               obj_name=obj.name, rig_rest=rest, mapping=mapping, frame=frame,
+               obj_name=obj.name, probed=probed, mapping=mapping, frame=frame,
                base_quats=base, frame_start=int(frame_start),
                fps=(scene.render.fps, scene.render.fps_base),
                take_names=[take_name(speech.name, style_name, i) for i in range(k)],
@@ -200,13 +198,17 @@ def write(context, job: Job, motion: Motion) -> list:
     settings = context.scene.s2ag
     snapshot = _Snapshot(obj, settings)
     written = []
+    rate = job.fps[0] / job.fps[1]
+    # Solved at the scene's own frames: interpolating child-bone quaternions between 15 fps
+    # keys drifts from the generated directions on fast swings; directions resample cleanly.
+    turns = retarget.retarget_ted(job.probed, job.mapping, directions.reshape(
+        directions.shape[:2] + (27,)), None, job.frame, MODEL_FPS, rate)
+    quats = retarget.compose_on_current(job.base_quats, turns)
     try:
-        for name, take in zip(job.take_names, directions):
-            quats = retarget.retarget_ted(job.rig_rest, job.mapping, take, job.base_quats,
-                                          job.frame)
-            written.append(keyframes.write_take(obj, name, quats, job.frame_start, *job.fps,
-                                                src_fps=MODEL_FPS, nla=job.nla,
-                                                constants=switches))
+        for i, name in enumerate(job.take_names):
+            take = {bone: q[i] for bone, q in quats.items()}
+            written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
+                                                src_fps=rate, nla=job.nla, constants=switches))
         takes.record_batch(settings, obj, written)
         if job.detected_mapping:
             rig.fill_settings(settings, job.detected_mapping)

@@ -254,9 +254,9 @@ CASES = {
     "mixamo": (MIXAMO, expect(*("mixamorig:" + n for n in (
         "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "RightShoulder",
         "RightArm", "RightForeArm")))),
-    "mixamo1": (_prefixed(MIXAMO, "mixamorig:", "mixamorig1:"), expect(*("mixamorig1:" + n for n in (
-        "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "RightShoulder",
-        "RightArm", "RightForeArm")))),
+    "mixamo1": (_prefixed(MIXAMO, "mixamorig:", "mixamorig1:"), expect(*(
+        "mixamorig1:" + n for n in ("Spine2", "Neck", "Head", "LeftShoulder", "LeftArm",
+                                    "LeftForeArm", "RightShoulder", "RightArm", "RightForeArm")))),
     "mixamo underscore": (_prefixed(MIXAMO, "mixamorig:", "mixamorig_"), expect(*(
         "mixamorig_" + n for n in ("Spine2", "Neck", "Head", "LeftShoulder", "LeftArm",
                                    "LeftForeArm", "RightShoulder", "RightArm", "RightForeArm")))),

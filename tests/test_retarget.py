@@ -371,3 +371,26 @@ def test_slerp_and_direction_resampling():
     d = np.array([[1.0, 0, 0], [0, 1.0, 0]])
     half = rt.resample_directions(d, 15, 30)
     np.testing.assert_allclose(half[1], [np.sqrt(0.5), np.sqrt(0.5), 0], atol=1e-12)
+
+
+def test_partial_follow_of_a_constrained_parent():
+    """follow < 1 (a bone held part-way by a constraint, like Rigify's neck_follow)."""
+    up = bone_matrix((0, 0, 0), (0, 0, 1), (0, 1, 0))
+    bones = {"chest": (None, up, 1.0), "neck": ("chest", bone_matrix((0, 0, 1), (0, 0, 2),
+                                                                     (0, 1, 0)), 1.0, 0.5),
+             "head": ("chest", bone_matrix((0, 0, 2), (0, 0, 3), (0, 1, 0)), 1.0, 0.0)}
+    rig = rt.RigRest.build(bones)
+    # 60 degrees about the chest's own X axis, which is world -X here
+    turn = np.array([np.cos(np.pi / 6), np.sin(np.pi / 6), 0, 0])
+    d = rt.world_directions(rig, {"chest": turn})
+    np.testing.assert_allclose(d["chest"], [0, np.sin(np.pi / 3), np.cos(np.pi / 3)],
+                               atol=1e-12)
+    np.testing.assert_allclose(d["neck"], [0, np.sin(np.pi / 6), np.cos(np.pi / 6)],
+                               atol=1e-12)                      # half of it: 30 degrees
+    np.testing.assert_allclose(d["head"], [0, 0, 1], atol=1e-12)  # none of it
+    rng = np.random.default_rng(4)
+    targets = rng.normal(size=(20, 9, 3))
+    targets /= np.linalg.norm(targets, axis=-1, keepdims=True)
+    mapping = {"spine": "chest", "neck": "neck", "head": "head"}
+    quats = rt.retarget(rig, mapping, targets)
+    assert check_directions(rig, mapping, quats, targets) < TOL_RAD
