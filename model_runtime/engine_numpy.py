@@ -113,41 +113,49 @@ class GRU:
                 # b_hr and b_hz add straight onto the input part; b_hn sits inside r * (...)
                 b_in = b_ih.copy()
                 b_in[:2 * hidden] += b_hh[:2 * hidden]
-                dirs.append((w_ih.T, b_in, _f(w_hh), _f(b_hh[2 * hidden:, None])))
-            # both directions' input projections in one product: (D, 6H)
+                dirs.append((w_ih.T, b_in, w_hh, b_hh[2 * hidden:, None]))
+            # both directions' input projections in one product: (D, 6H); their recurrences
+            # stacked (2, ...) so one call advances both
             w_in = _f(np.concatenate([dirs[0][0], dirs[1][0]], axis=1))
             b_in = _f(np.concatenate([dirs[0][1], dirs[1][1]]))
-            self.layers.append((w_in, b_in, [d[2:] for d in dirs]))
+            w_hh = _f(np.stack([dirs[0][2], dirs[1][2]]))
+            b_hn = _f(np.stack([dirs[0][3], dirs[1][3]]))
+            self.layers.append((w_in, b_in, w_hh, b_hn))
 
     def input_weights(self, layer: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return self.layers[layer][0], self.layers[layer][1]
 
     def __call__(self, x: np.ndarray | None, first_projection: np.ndarray | None = None):
         """x (B, T, D) -> (B, T, 2H). `first_projection` replaces layer 0's x @ W + b."""
-        for i, (w_in, b_in, dirs) in enumerate(self.layers):
+        for i, (w_in, b_in, w_hh, b_hn_half) in enumerate(self.layers):
             proj = first_projection if (i == 0 and first_projection is not None) else \
                 matmul(x, w_in) + b_in
-            x = np.concatenate([self._run(proj[..., :3 * self.hidden], *dirs[0], False),
-                                self._run(proj[..., 3 * self.hidden:], *dirs[1], True)], axis=2)
+            x = self._run(proj, w_hh, b_hn_half)
         return x
 
-    def _run(self, proj, w_hh, b_hn_half, reverse):
-        # Time-major with the batch last: each step is W_hh (3H, H) @ h (H, B), the layout
-        # OpenBLAS runs fastest for the few samples of a batch, and every slice is contiguous.
+    def _run(self, proj, w_hh, b_hn_half):
+        """Both directions at once: step s advances the forward pass at frame s and the
+        backward pass at frame T-1-s. Time-major with the batch last, so each step is one
+        stacked (2, 3H, H) @ (2, H, B) product (the layout OpenBLAS runs fastest for a few
+        samples) and every slice is contiguous."""
         b, steps, _ = proj.shape
         hid = self.hidden
-        proj = np.ascontiguousarray(proj.transpose(1, 2, 0))   # (T, 3H, B)
-        h = np.zeros((hid, b), F32)
-        out = np.empty((steps, hid, b), F32)
-        for s in (range(steps - 1, -1, -1) if reverse else range(steps)):
-            g = proj[s]
-            gh = w_hh @ h
-            rz1 = np.tanh(g[:2 * hid] + gh[:2 * hid])
+        p = proj.reshape(b, steps, 2, 3 * hid)
+        p = np.stack([p[:, :, 0], p[:, ::-1, 1]], axis=2)          # backward in its own order
+        p = np.ascontiguousarray(p.transpose(1, 2, 3, 0))          # (T, 2, 3H, B)
+        h = np.zeros((2, hid, b), F32)
+        out = np.empty((steps, 2, hid, b), F32)
+        for s in range(steps):
+            g = p[s]
+            gh = np.matmul(w_hh, h)
+            rz1 = np.tanh(g[:, :2 * hid] + gh[:, :2 * hid])
             rz1 += 1.0                                   # 2 * sigmoid for r and z
-            n = np.tanh(g[2 * hid:] + rz1[:hid] * (gh[2 * hid:] + b_hn_half))
-            h = n + (h - n) * rz1[hid:] * F32(0.5)      # (1 - z) n + z h
+            n = np.tanh(g[:, 2 * hid:] + rz1[:, :hid] * (gh[:, 2 * hid:] + b_hn_half))
+            h = n + (h - n) * rz1[:, hid:] * F32(0.5)   # (1 - z) n + z h
             out[s] = h
-        return out.transpose(2, 0, 1)
+        fwd = out[:, 0].transpose(2, 0, 1)
+        bwd = out[::-1, 1].transpose(2, 0, 1)
+        return np.concatenate([fwd, bwd], axis=2)
 
 
 # ------------------------------------------------------------------------- encoders
@@ -220,9 +228,11 @@ class STGraphConv:
         w = t[f"{prefix}.gcn.conv.weight"][..., 0]  # (K*C, C_in, 9)
         self.gcn = Conv1d(w, t[f"{prefix}.gcn.conv.bias"], padding=w.shape[2] // 2)
         self.bn0 = BatchNorm(t, f"{prefix}.tcn.0")
-        w2 = t[f"{prefix}.tcn.2.weight"]  # (C, C, 9, kv)
+        w2 = t[f"{prefix}.tcn.2.weight"]  # (O, C, kt, kv)
         self.kt, self.kv = w2.shape[2], w2.shape[3]
-        self.w2 = _f(w2.transpose(1, 2, 3, 0).reshape(-1, w2.shape[0]))
+        # one (C * kv, O) matrix per temporal tap: row c * kv + j is channel c at node offset j
+        self.w2 = [_f(w2[:, :, dt, :].transpose(1, 2, 0).reshape(-1, w2.shape[0]))
+                   for dt in range(self.kt)]
         self.b2 = _f(t[f"{prefix}.tcn.2.bias"])
         self.bn3 = BatchNorm(t, f"{prefix}.tcn.3")
         self.res = _f(t[f"{prefix}.residual.0.weight"][:, :, 0, 0].T)
@@ -241,13 +251,25 @@ class STGraphConv:
     def __call__(self, x: np.ndarray) -> np.ndarray:  # (N, C_in, T, V) -> (N, C, T, V)
         n, _, steps, v = x.shape
         h = np.maximum(self.bn0(self.graph_conv(x)), 0)
-        pt, pv = self.kt // 2, self.kv // 2
-        hp = np.pad(h, ((0, 0), (0, 0), (pt, pt), (pv, pv)))
-        win = sliding_window_view(hp, (self.kt, self.kv), axis=(2, 3))  # (N, C, T, V, kt, kv)
-        cols = win.transpose(0, 2, 3, 1, 4, 5).reshape(n * steps * v, -1)
-        h = (cols @ self.w2 + self.b2).reshape(n, steps, v, -1).transpose(0, 3, 1, 2)
+        h = self._temporal_conv(h)
         res = (matmul(x.transpose(0, 2, 3, 1), self.res) + self.res_b).transpose(0, 3, 1, 2)
         return leaky_relu(self.bn3(h) + self.bn_res(res), 0.01)
+
+    def _temporal_conv(self, h: np.ndarray) -> np.ndarray:
+        """The (kt, kv) conv over (time, node index), zero padded, as kt products.
+
+        Time-major, so each tap's slice is contiguous: no kt-times-larger unfolded copy.
+        """
+        n, c, steps, v = h.shape
+        pt, pv = self.kt // 2, self.kv // 2
+        hp = np.pad(h.transpose(2, 0, 3, 1), ((pt, pt), (0, 0), (pv, pv), (0, 0)))
+        cols = sliding_window_view(hp, self.kv, axis=2)             # (T', N, V, C, kv)
+        cols = cols.reshape(steps + 2 * pt, n * v, c * self.kv)
+        y = cols[:steps].reshape(-1, c * self.kv) @ self.w2[0]
+        for dt in range(1, self.kt):
+            y += cols[dt:dt + steps].reshape(-1, c * self.kv) @ self.w2[dt]
+        y += self.b2
+        return y.reshape(steps, n, v, -1).transpose(1, 3, 0, 2)
 
 
 class AffectiveEncoder:
