@@ -101,6 +101,13 @@ def test_built_zip_holds_the_package_and_nothing_else(built_zip, blender_ext, va
         assert "__pycache__" not in parts and not n.endswith(".pyc"), n
         assert not any(p.startswith(".") for p in parts), n
         assert parts[0] not in {"tests", "bench", "docs", "out", "dist", "build"}, n
+    # What animating needs ships; the torch-only training and evaluation tooling does not.
+    assert "model_runtime/assets/speech/austen_0870.wav" in names
+    weights = REPO / "model_runtime" / "weights" / "s2ag_compact.safetensors"
+    assert not weights.exists() or "model_runtime/weights/s2ag_compact.safetensors" in names
+    assert not any(n.startswith(("model_runtime/corpus/", "model_runtime/evaluation/"))
+                   or n in ("model_runtime/train.py", "model_runtime/training_step.py")
+                   for n in names)
     # The validator also accepts the archive itself.
     proc = _run_ext(blender_ext, "validate", "--valid-tags", valid_tags, built_zip)
     assert proc.returncode == 0, proc.stdout + proc.stderr
