@@ -1,0 +1,447 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Train S2AG on a corpus built by `model_runtime.corpus.build` (or converted from TED).
+
+    python -m model_runtime.train --corpus DIR --preset compact|paper
+        --variant s2ag|no_mfcc|no_affective --out DIR [--epochs N] [--batch 128] [--seed 0]
+        [--device cpu|cuda] [--resume CKPT] [--max-steps N] [--max-minutes M]
+
+The objective and optimisers are `training_step.S2AGTrainer`'s (the reference's): 500 x
+Huber + 5 x GAN + 0.1 x KLD + 0.05 x diversity, Adam (0.5, 0.999) at 5e-4 / 1e-4, on the
+corpus's 34-frame windows (4 seed frames, stride 10). Writes into --out:
+  train_log.csv          one row per step (losses, seconds)
+  val_log.csv            the validation Huber loss after every epoch and at the end
+  checkpoint.safetensors everything needed to resume: both networks, both Adam states
+                         (flattened into tensors), the RNG states; metadata as JSON. No
+                         pickles: it is read back with the same safe reader as the weights.
+  summary.json           arguments, steps, wall time, final losses, corpus hash
+  model.safetensors      the trained ModelBundle (or --final PATH)
+Runs are reproducible: the batch order comes from (seed, epoch) and the torch RNG state is
+checkpointed, so resuming gives the same next losses as not stopping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import VARIANTS, preset
+from .corpus.store import WINDOW_SAMPLES, Corpus
+from .errors import S2AGInputError
+from .model_torch import canonical_tensors, load_tensors
+from .training_step import Batch, S2AGTrainer, huber
+from .weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
+
+CHECKPOINT_FORMAT = "s2ag-train-checkpoint"
+CHECKPOINT_VERSION = 1
+LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity")
+LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
+# args that must not change on --resume: they define the run
+FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
+                   "extra_vocab")
+
+
+# --------------------------------------------------------------------------- data
+
+
+class WindowData:
+    """One split's windows as tensors, and batches of them."""
+
+    def __init__(self, corpus: Corpus, split: str, variant: str):
+        keys = ["target", "words", "speaker"] + (["wave_start"] if variant == "no_mfcc"
+                                                 else ["mfcc"])
+        w = corpus.windows(split, keys)
+        self.n = len(w["target"])
+        self.target = torch.from_numpy(w["target"].astype(np.float32))
+        self.words = torch.from_numpy(w["words"].astype(np.int64))
+        self.speaker = torch.from_numpy(np.maximum(w["speaker"], 0).astype(np.int64))
+        self.variant = variant
+        if variant == "no_mfcc":
+            self.wave = corpus.wave()
+            self.wave_start = w["wave_start"].astype(np.int64)
+        else:
+            self.mfcc = torch.from_numpy(w["mfcc"].astype(np.float32))
+
+    def batch(self, idx: np.ndarray) -> Batch:
+        target = self.target[idx]
+        pre = torch.zeros(len(idx), target.shape[1], target.shape[2] + 1)
+        pre[:, :4, :-1] = target[:, :4]
+        pre[:, :4, -1] = 1.0
+        if self.variant == "no_mfcc":
+            at = self.wave_start[idx][:, None] + np.arange(WINDOW_SAMPLES)[None, :]
+            audio = torch.from_numpy(self.wave[at].astype(np.float32) / 32768.0)
+        else:
+            audio = self.mfcc[idx]
+        return Batch(pre, self.words[idx], audio, self.speaker[idx], target)
+
+
+def epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
+    return np.random.default_rng([seed, 1000 + epoch]).permutation(n)
+
+
+# --------------------------------------------------------------------------- word vectors
+
+
+def initial_vocab_and_embedding(corpus: Corpus, cfg_dim: int, mode: str, extra: int,
+                                seed: int):
+    """The bundle's vocabulary (corpus words, then frequent GloVe words) and GloVe rows."""
+    vocab = list(corpus.vocab)
+    if mode == "none" or cfg_dim != 50:
+        note = "random init" + ("" if mode == "none" else
+                                f" (GloVe is 50-d, this preset embeds {cfg_dim}-d)")
+        return vocab, None, {"word_vectors": note}
+    from .corpus import word_vectors
+    try:
+        glove = word_vectors.load_glove()
+    except word_vectors.GloveUnavailable as exc:
+        if mode == "glove":
+            raise S2AGInputError(str(exc)) from None
+        print(f"[train] {exc}; using random word vectors", file=sys.stderr)
+        return vocab, None, {"word_vectors": "random init (GloVe package not installed)"}
+    vocab += word_vectors.frequent_words(glove[0], extra, exclude=vocab)
+    matrix, found = word_vectors.embedding_matrix(vocab, glove, seed=seed)
+    info = {"word_vectors": word_vectors.GLOVE_LICENCE, "corpus_words": len(corpus.vocab) - 4,
+            "corpus_words_in_glove": int(found - (len(vocab) - len(corpus.vocab))),
+            "extra_glove_words": len(vocab) - len(corpus.vocab)}
+    return vocab, matrix, info
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def _adam_tensors(prefix: str, opt: torch.optim.Optimizer, names: dict) -> dict:
+    out = {}
+    for p, state in opt.state.items():
+        for key, value in state.items():
+            out[f"{prefix}/{names[p]}/{key}"] = value.detach().cpu().numpy().reshape(
+                value.shape)
+    return out
+
+
+def _load_adam(opt: torch.optim.Optimizer, module: torch.nn.Module, tensors: dict,
+               prefix: str, device) -> None:
+    by_name = dict(module.named_parameters())
+    state: dict = {}
+    for name, arr in tensors.items():
+        if not name.startswith(prefix + "/"):
+            continue
+        pname, _, key = name[len(prefix) + 1:].rpartition("/")
+        t = torch.from_numpy(np.array(arr, np.float32))
+        state.setdefault(by_name[pname], {})[key] = t if key == "step" else t.to(device)
+    opt.state.clear()
+    for p, s in state.items():
+        opt.state[p] = s
+
+
+def save_checkpoint(path: Path, trainer: S2AGTrainer, meta: dict) -> None:
+    t = {f"generator/{k}": v for k, v in canonical_tensors(trainer.gen).items()}
+    t.update({f"discriminator/{k}": v for k, v in canonical_tensors(trainer.disc).items()})
+    gen_names = {p: n for n, p in trainer.gen.named_parameters()}
+    disc_names = {p: n for n, p in trainer.disc.named_parameters()}
+    t.update(_adam_tensors("adam_g", trainer.opt_g, gen_names))
+    t.update(_adam_tensors("adam_d", trainer.opt_d, disc_names))
+    # RNG states are bytes; stored exactly as float32 values 0..255
+    t["rng/torch_cpu"] = torch.get_rng_state().numpy().astype(np.float32)
+    if torch.cuda.is_available() and trainer.device.startswith("cuda"):
+        t["rng/torch_cuda"] = torch.cuda.get_rng_state().numpy().astype(np.float32)
+    meta = dict(meta, format=CHECKPOINT_FORMAT, version=CHECKPOINT_VERSION,
+                trainer_steps=trainer.steps)
+    write_safetensors(path, t, meta, overwrite=True)
+
+
+def load_checkpoint(path) -> tuple[dict, dict]:
+    tensors, metadata = read_safetensors(path)
+    try:
+        meta = json.loads(metadata["s2ag"])
+    except (KeyError, json.JSONDecodeError):
+        raise S2AGInputError(f"{path}: not a training checkpoint of this trainer") from None
+    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
+        raise S2AGInputError(f"{path}: unknown checkpoint format")
+    return tensors, meta
+
+
+def restore(trainer: S2AGTrainer, tensors: dict, meta: dict) -> None:
+    part = lambda p: {k.split("/", 1)[1]: v for k, v in tensors.items()  # noqa: E731
+                      if k.startswith(p + "/")}
+    gen, disc = part("generator"), part("discriminator")
+    for k in list(gen) + list(disc):
+        src = gen if k in gen else disc
+        if k.endswith("num_batches_tracked"):
+            src[k] = np.asarray(src[k], np.int64)
+    load_tensors(trainer.gen, gen)
+    load_tensors(trainer.disc, disc)
+    _load_adam(trainer.opt_g, trainer.gen, tensors, "adam_g", trainer.device)
+    _load_adam(trainer.opt_d, trainer.disc, tensors, "adam_d", trainer.device)
+    torch.set_rng_state(torch.from_numpy(tensors["rng/torch_cpu"].astype(np.uint8)))
+    if "rng/torch_cuda" in tensors and trainer.device.startswith("cuda"):
+        torch.cuda.set_rng_state(torch.from_numpy(tensors["rng/torch_cuda"].astype(np.uint8)))
+    trainer.steps = int(meta["trainer_steps"])
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """A plain-stderr progress line: a bar on a terminal, a line every few seconds in a log."""
+
+    def __init__(self, total_steps: int, budget_s: float | None, every_s: float = 30.0):
+        self.total, self.budget, self.every = total_steps, budget_s, every_s
+        self.tty = sys.stderr.isatty()
+        self.last = 0.0
+        self.recent: list = []
+
+    def update(self, step: int, epoch: float, elapsed: float, step_s: float, losses: dict,
+               force: bool = False) -> None:
+        self.recent = (self.recent + [step_s])[-50:]
+        now = time.time()
+        if not force and now - self.last < (0.5 if self.tty else self.every):
+            return
+        self.last = now
+        per = sum(self.recent) / len(self.recent)
+        left = (self.total - step) * per
+        if self.budget is not None:
+            left = min(left, max(self.budget - elapsed, 0.0))
+        frac = min(1.0, step / max(self.total, 1))
+        if self.budget is not None:
+            frac = max(frac, min(1.0, elapsed / self.budget))
+        bar = "#" * int(frac * 20) + "-" * (20 - int(frac * 20))
+        parts = " ".join(f"{k} {losses[k]:.4g}" for k in LOSS_KEYS if k in losses)
+        line = (f"[{bar}] {100 * frac:5.1f}% step {step}/{self.total} ep {epoch:.2f} "
+                f"{per:.2f}s/step ETA {_hms(left)} | {parts}")
+        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n",
+              file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def _hms(s: float) -> str:
+    s = int(s)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+# --------------------------------------------------------------------------- validation
+
+
+@torch.no_grad()
+def validation_huber(trainer: S2AGTrainer, data: WindowData, batch: int = 256) -> float:
+    if data.n == 0:
+        return float("nan")
+    trainer.gen.eval()
+    total = 0.0
+    for a in range(0, data.n, batch):
+        b = data.batch(np.arange(a, min(a + batch, data.n))).to(trainer.device)
+        eps = torch.zeros(len(b.speakers), trainer.cfg.z_size, device=trainer.device)
+        out = trainer.gen(b.pre_seq, b.words, b.audio, b.speakers, eps=eps)[0]
+        total += huber(out[:, 4:], b.target[:, 4:], 0.1).item() * len(b.speakers)
+    trainer.gen.train()
+    return total / data.n
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m model_runtime.train",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--corpus", required=True)
+    ap.add_argument("--preset", choices=("compact", "paper"), default="compact")
+    ap.add_argument("--variant", choices=VARIANTS, default="s2ag")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--epochs", type=int, default=300)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    ap.add_argument("--resume", default=None, help="a checkpoint.safetensors to continue")
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--word-vectors", choices=("auto", "glove", "none"), default="auto")
+    ap.add_argument("--extra-vocab", type=int, default=20000,
+                    help="frequent GloVe words added to the corpus vocabulary")
+    ap.add_argument("--ckpt-minutes", type=float, default=5.0)
+    ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
+    ap.add_argument("--snapshot-steps", type=int, default=0,
+                    help="also write OUT/model_stepN.safetensors every N steps (to compare "
+                         "runs at equal steps)")
+    ap.add_argument("--val-split", default="val")
+    return ap.parse_args(argv)
+
+
+def run(args) -> dict:
+    t0 = time.time()
+    torch.set_num_threads(max(1, args.threads))
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise S2AGInputError("--device cuda asked for, but this torch has no CUDA device")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    corpus = Corpus(args.corpus)
+    resume_tensors, resume_meta = (None, None)
+    if args.resume:
+        resume_tensors, resume_meta = load_checkpoint(args.resume)
+        for key in FIXED_ON_RESUME:
+            was = resume_meta["args"][key]
+            if str(was) != str(getattr(args, key)):
+                raise S2AGInputError(f"--resume: {key} was {was!r} in the checkpoint, now "
+                                     f"{getattr(args, key)!r}; a resumed run keeps its setup")
+    base = preset(args.preset)
+    if resume_meta:
+        vocab, matrix, wv_info = resume_meta["vocab"], None, resume_meta["word_vectors"]
+    else:
+        vocab, matrix, wv_info = initial_vocab_and_embedding(
+            corpus, base.word_embed_dim, args.word_vectors, args.extra_vocab, args.seed)
+    cfg = preset(args.preset, variant=args.variant, n_words=len(vocab),
+                 n_speakers=len(corpus.speakers))
+    torch.manual_seed(args.seed)
+    trainer = S2AGTrainer(cfg, device=args.device)
+    if matrix is not None:
+        with torch.no_grad():
+            trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))
+    train = WindowData(corpus, "train", args.variant)
+    val = WindowData(corpus, args.val_split, args.variant)
+    if train.n < args.batch:
+        raise S2AGInputError(f"the corpus has {train.n} training windows, fewer than one "
+                             f"batch of {args.batch}")
+    per_epoch = train.n // args.batch  # the last partial batch is dropped, as in the reference
+    total = per_epoch * args.epochs
+    if args.max_steps is not None:
+        total = min(total, args.max_steps)
+    step, prior_s = 0, 0.0
+    if resume_meta:
+        restore(trainer, resume_tensors, resume_meta)
+        step, prior_s = int(resume_meta["step"]), float(resume_meta["train_seconds"])
+    budget = None if args.max_minutes is None else args.max_minutes * 60.0
+    log_mode = "a" if resume_meta else "w"
+    train_log = open(out / "train_log.csv", log_mode, newline="")
+    val_log = open(out / "val_log.csv", log_mode, newline="")
+    tw, vw = csv.writer(train_log), csv.writer(val_log)
+    if not resume_meta:
+        tw.writerow(["step", "epoch", "seconds", *LOSS_KEYS])
+        vw.writerow(["step", "epoch", "val_huber"])
+    meta = {"args": vars(args), "vocab": vocab, "word_vectors": wv_info,
+            "corpus_sha256": corpus.manifest["corpus_sha256"]}
+    progress = Progress(total, budget)
+    last_ckpt, recent, stop_reason = time.time(), [], "steps"
+    print(f"[train] {args.variant}/{args.preset} on {train.n} windows ({per_epoch} steps an "
+          f"epoch), {val.n} validation; {sum(p.numel() for p in trainer.gen.parameters())} "
+          f"generator parameters; {wv_info['word_vectors']}", file=sys.stderr, flush=True)
+    try:
+        while step < total:
+            elapsed = prior_s + time.time() - t0
+            if budget is not None and elapsed >= budget:
+                stop_reason = "time budget"
+                break
+            epoch, k = divmod(step, per_epoch)
+            idx = epoch_order(args.seed, epoch, train.n)[k * args.batch:(k + 1) * args.batch]
+            ts = time.time()
+            losses = trainer.step(train.batch(idx))
+            step += 1
+            dt = time.time() - ts
+            recent = (recent + [losses])[-100:]
+            tw.writerow([step, f"{step / per_epoch:.4f}", f"{dt:.3f}",
+                         *(f"{losses[k]:.6g}" if k in losses else "" for k in LOSS_KEYS)])
+            progress.update(step, step / per_epoch, prior_s + time.time() - t0, dt, losses)
+            if step % per_epoch == 0 or step == total:
+                vw.writerow([step, f"{step / per_epoch:.4f}",
+                             f"{validation_huber(trainer, val):.6g}"])
+                val_log.flush()
+                train_log.flush()
+            if args.snapshot_steps and step % args.snapshot_steps == 0:
+                _snapshot(out, trainer, corpus, vocab, args, wv_info, step, per_epoch,
+                          prior_s + time.time() - t0)
+            if time.time() - last_ckpt > args.ckpt_minutes * 60:
+                _checkpoint(out, trainer, meta, step, prior_s + time.time() - t0)
+                last_ckpt = time.time()
+    except KeyboardInterrupt:
+        stop_reason = "interrupted"
+    progress.close()
+    wall = prior_s + time.time() - t0
+    _checkpoint(out, trainer, meta, step, wall)
+    train_log.close()
+    val_log.close()
+    final_val = validation_huber(trainer, val)
+    bundle_path = Path(args.final) if args.final else out / "model.safetensors"
+    summary = {
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": "python -m model_runtime.train " + " ".join(sys.argv[1:]),
+        "stop_reason": stop_reason, "steps": step, "epochs": round(step / per_epoch, 3),
+        "train_seconds": round(wall, 1), "train_windows": train.n, "val_windows": val.n,
+        "val_huber": final_val, "config": cfg.to_dict(), "device": args.device,
+        "threads": args.threads, "torch": torch.__version__, "seed": args.seed,
+        "final_losses_mean_last_100": {k: float(np.mean([r[k] for r in recent if k in r]))
+                                       for k in LOSS_KEYS if any(k in r for r in recent)},
+        "corpus": str(Path(args.corpus).resolve()),
+        "corpus_sha256": corpus.manifest["corpus_sha256"], "word_vectors": wv_info,
+        "bundle": str(bundle_path),
+    }
+    save_bundle(make_bundle(trainer, corpus, vocab, summary), bundle_path, overwrite=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(f"[train] {stop_reason}: {step} steps in {_hms(wall)}, val huber {final_val:.5f}; "
+          f"wrote {bundle_path}", file=sys.stderr, flush=True)
+    return summary
+
+
+def _snapshot(out: Path, trainer, corpus, vocab, args, wv_info, step, per_epoch, seconds):
+    info = {"command": "python -m model_runtime.train " + " ".join(sys.argv[1:]),
+            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "train_seconds": round(seconds, 1), "steps": step,
+            "epochs": round(step / per_epoch, 3), "device": args.device,
+            "torch": torch.__version__, "seed": args.seed, "word_vectors": wv_info,
+            "val_huber": None}
+    save_bundle(make_bundle(trainer, corpus, vocab, info), out / f"model_step{step}.safetensors",
+                overwrite=True)
+    trainer.gen.train()
+
+
+def _checkpoint(out: Path, trainer, meta: dict, step: int, seconds: float) -> None:
+    save_checkpoint(out / "checkpoint.safetensors", trainer,
+                    dict(meta, step=step, train_seconds=seconds))
+
+
+def make_bundle(trainer: S2AGTrainer, corpus: Corpus, vocab: list, summary: dict):
+    m = corpus.manifest
+    trainer.gen.eval()
+    skeleton = dict(m["skeleton"], training_bone_lengths_m=m["bone_lengths_m"],
+                    training_motion="Bandai-Namco-Research-Motiondataset (TED 10-joint frame)")
+    provenance = {
+        "source": "trained with model_runtime.train", "command": summary["command"],
+        "date": summary["finished"], "train_seconds": summary["train_seconds"],
+        "steps": summary["steps"], "epochs": summary["epochs"], "device": summary["device"],
+        "torch": summary["torch"], "seed": summary["seed"], "corpus_sha256": m["corpus_sha256"],
+        "corpus_input_sha256": m["input_sha256"], "corpus_command": m["command"],
+        "corpus_licence": m["licence"], "licence": LICENCE,
+        "word_vectors": summary["word_vectors"], "val_huber": _finite(summary["val_huber"]),
+    }
+    return ModelBundle(
+        config=trainer.cfg, generator=canonical_tensors(trainer.gen),
+        discriminator=canonical_tensors(trainer.disc), vocab=list(vocab),
+        speakers=list(corpus.speakers), mean_dir_vec=corpus.mean_dir_vec,
+        mean_pose=np.asarray(m["mean_pose"], np.float32), skeleton=skeleton,
+        provenance=provenance)
+
+
+def _finite(v):
+    return v if isinstance(v, float) and math.isfinite(v) else None
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        run(args)
+    except S2AGInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The trainer: the loss falls on a tiny corpus, resuming reproduces the run, the bundle loads."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from model_runtime import train
+from model_runtime.corpus import build
+from model_runtime.weights import load_bundle
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(data_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("corpus")
+    build.build(out, minutes=1.0, seed=1, data=data_dir, workers=2)
+    return out
+
+
+def _run(corpus_dir, out, steps, *extra, batch=8):
+    args = train.parse_args(["--corpus", str(corpus_dir), "--out", str(out), "--batch", str(batch),
+                             "--max-steps", str(steps), "--threads", "1",
+                             "--word-vectors", "none", "--extra-vocab", "0", *extra])
+    return train.run(args)
+
+
+def _losses(out):
+    with open(out / "train_log.csv") as f:
+        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+
+
+def test_loss_falls_and_bundle_loads(corpus_dir, tmp_path):
+    summary = _run(corpus_dir, tmp_path, 20, batch=16)
+    rows = _losses(tmp_path)
+    assert len(rows) == 20
+    first = np.mean([r["huber"] for r in rows[:4]])
+    last = np.mean([r["huber"] for r in rows[-4:]])
+    assert last < 0.9 * first, (first, last)
+    assert summary["steps"] == 20 and np.isfinite(summary["val_huber"])
+    bundle = load_bundle(tmp_path / "model.safetensors")
+    assert bundle.config.n_words == len(bundle.vocab)
+    assert bundle.provenance["licence"].startswith("CC BY-NC 4.0")
+    assert bundle.provenance["corpus_sha256"] == summary["corpus_sha256"]
+    man = train.Corpus(corpus_dir).manifest
+    np.testing.assert_allclose(bundle.mean_dir_vec, man["mean_dir_vec"], atol=1e-6)
+    assert bundle.speakers == man["speakers"]
+
+
+def test_resume_gives_the_same_next_losses(corpus_dir, tmp_path):
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    _run(corpus_dir, whole, 4)
+    _run(corpus_dir, part, 2)
+    _run(corpus_dir, part, 4, "--resume", str(part / "checkpoint.safetensors"))
+    a, b = _losses(whole), _losses(part)
+    assert [r["step"] for r in b] == [1, 2, 3, 4]
+    for ra, rb in zip(a, b):
+        for key in ("total", "huber", "gan", "disc", "kld", "diversity"):
+            assert ra[key] == rb[key], (ra["step"], key)
+
+
+def test_resume_refuses_a_changed_setup(corpus_dir, tmp_path):
+    _run(corpus_dir, tmp_path, 1)
+    with pytest.raises(train.S2AGInputError, match="variant"):
+        _run(corpus_dir, tmp_path, 2, "--variant", "no_mfcc",
+             "--resume", str(tmp_path / "checkpoint.safetensors"))
+
+
+@pytest.mark.parametrize("variant", ["no_mfcc", "no_affective"])
+def test_ablations_train(corpus_dir, tmp_path, variant):
+    summary = _run(corpus_dir, tmp_path, 1, "--variant", variant, batch=4)
+    assert summary["config"]["variant"] == variant
+    assert load_bundle(tmp_path / "model.safetensors").config.variant == variant
