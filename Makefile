@@ -16,7 +16,7 @@ DIST ?= dist
 
 # torch==2.13.0 matters: that CPU build lies on the development and CI machines' disk,
 # any other version downloads a multi-GB CUDA build.
-PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile safetensors matplotlib pytest ruff
+PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile safetensors matplotlib lmdb msgpack pytest ruff
 # The stamp names the package list, so a changed list reinstalls.
 VENV_STAMP := $(VENV)/.s2ag-packages-$(shell echo "$(PIP_PACKAGES)" | md5sum | cut -c1-8)
 

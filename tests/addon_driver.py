@@ -523,9 +523,16 @@ def bad_inputs(bpy, r, obj_name, weights, work):
     attempt("broken_weights")
     generate = importlib.import_module(f"{MODULE}.model_runtime.generate")
     r["default_weights_exist"] = generate.DEFAULT_WEIGHTS.is_file()
-    if not r["default_weights_exist"]:
+    # A build without bundled weights: hide the installed copy's file (never the source tree's).
+    hidden = generate.DEFAULT_WEIGHTS.with_name(generate.DEFAULT_WEIGHTS.name + ".hidden")
+    if r["default_weights_exist"]:
+        generate.DEFAULT_WEIGHTS.rename(hidden)
+    try:
         settings.weights_path = ""
         attempt("no_weights_chosen")
+    finally:
+        if r["default_weights_exist"]:
+            hidden.rename(generate.DEFAULT_WEIGHTS)
     settings.weights_path = weights
 
     cube = bpy.data.objects.new("Cube", bpy.data.meshes.new("Cube"))

@@ -127,8 +127,6 @@ def test_the_worker_thread_reports_progress_cancels_and_errors(run):
 ])
 def test_bad_input_is_reported_and_changes_nothing(run, case, words):
     r, _ = run
-    if case == "no_weights_chosen" and r["default_weights_exist"]:
-        pytest.skip("this build bundles weights")
     outcome = r["bad"][case]
     assert outcome["result"] is None, outcome
     assert words in outcome["error"], outcome["error"]

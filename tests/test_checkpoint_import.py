@@ -12,6 +12,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import torch  # the tests write checkpoints with torch.save, as the authors did
 
 from model_runtime import checkpoint_import as ci
 from model_runtime.config import expected_shapes, preset, tcn_aliases
@@ -19,7 +20,6 @@ from model_runtime.errors import S2AGInputError
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE
 from model_runtime.weights import load_bundle, save_bundle
 
-torch = pytest.importorskip("torch")
 
 N_WORDS, N_SPEAKERS = 20, 5
 WORDS = [f"word{i}" for i in range(N_WORDS - 4)]

@@ -8,15 +8,14 @@ with a JSON stand-in passed as the injectable deserializer.
 
 import json
 
+import lmdb
+import msgpack  # noqa: F401  (the repacked layout's values; test dependency from `make venv`)
 import numpy as np
 import pytest
 
 from model_runtime import ted_lmdb
 from model_runtime.corpus.store import Corpus
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE
-
-lmdb = pytest.importorskip("lmdb", reason="the lmdb package (pip install lmdb) is needed")
-pytest.importorskip("msgpack", reason="the msgpack package is needed")
 
 
 def _clip(rng, seconds=6.0, fps=25, start=10.0, moving=True, bent=False):
