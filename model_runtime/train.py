@@ -274,12 +274,51 @@ def parse_args(argv=None):
                     help="also write OUT/model_stepN.safetensors every N steps (to compare "
                          "runs at equal steps)")
     ap.add_argument("--val-split", default="val")
+    ap.add_argument("--select-best", action="store_true",
+                    help="after training, write as --final the snapshot (or final model) with "
+                         "the lowest validation Huber loss")
+    ap.add_argument("--select-only", action="store_true",
+                    help="no training: only --select-best over the bundles already in --out")
     return ap.parse_args(argv)
+
+
+def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
+                device: str = "cpu") -> dict:
+    """Model selection on the validation split: score every model*.safetensors of a run by
+    its validation Huber loss (mean style, no noise) and copy the best to `final`."""
+    from .model_torch import PoseGenerator
+    from .weights import load_bundle
+
+    candidates = sorted(out.glob("model*.safetensors"))
+    if not candidates:
+        raise S2AGInputError(f"{out}: no model*.safetensors to choose from")
+    scores, data = {}, None
+    for path in candidates:
+        bundle = load_bundle(path)
+        if data is None:
+            data = WindowData(corpus, split, bundle.config.variant)
+        holder = S2AGTrainer.__new__(S2AGTrainer)  # only .gen, .cfg and .device are used
+        holder.cfg, holder.device = bundle.config, device
+        holder.gen = load_tensors(PoseGenerator(bundle.config), bundle.generator).to(device)
+        scores[path.name] = validation_huber(holder, data)
+        print(f"[select] {path.name}: {split} huber {scores[path.name]:.5f}", file=sys.stderr)
+    best = min(scores, key=scores.get)
+    bundle = load_bundle(out / best)
+    bundle.provenance = dict(bundle.provenance, selected_from=best,
+                             selection=f"lowest {split} Huber of {len(scores)} bundles",
+                             selection_scores=scores, val_huber=scores[best])
+    save_bundle(bundle, final, overwrite=True)
+    (out / "selection.json").write_text(json.dumps({"best": best, "scores": scores,
+                                                    "final": str(final)}, indent=1))
+    return {"best": best, "scores": scores}
 
 
 def run(args) -> dict:
     t0 = time.time()
     torch.set_num_threads(max(1, args.threads))
+    if args.select_only:
+        final = Path(args.final) if args.final else Path(args.out) / "model.safetensors"
+        return select_best(Path(args.out), Corpus(args.corpus), final, args.val_split)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise S2AGInputError("--device cuda asked for, but this torch has no CUDA device")
     out = Path(args.out)
@@ -384,6 +423,13 @@ def run(args) -> dict:
         "bundle": str(bundle_path),
     }
     save_bundle(make_bundle(trainer, corpus, vocab, summary), bundle_path, overwrite=True)
+    if args.select_best:
+        if bundle_path.resolve() != (out / "model.safetensors").resolve():
+            # the final model joins the candidates
+            save_bundle(make_bundle(trainer, corpus, vocab, summary),
+                        out / "model.safetensors", overwrite=True)
+        summary["selection"] = select_best(out, corpus, bundle_path, args.val_split,
+                                           args.device)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     print(f"[train] {stop_reason}: {step} steps in {_hms(wall)}, val huber {final_val:.5f}; "
           f"wrote {bundle_path}", file=sys.stderr, flush=True)

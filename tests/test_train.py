@@ -71,3 +71,14 @@ def test_ablations_train(corpus_dir, tmp_path, variant):
     summary = _run(corpus_dir, tmp_path, 1, "--variant", variant, batch=4)
     assert summary["config"]["variant"] == variant
     assert load_bundle(tmp_path / "model.safetensors").config.variant == variant
+
+
+def test_select_best_snapshot_by_validation(corpus_dir, tmp_path):
+    final = tmp_path / "chosen.safetensors"
+    summary = _run(corpus_dir, tmp_path, 2, "--snapshot-steps", "1", "--select-best",
+                   "--final", str(final), batch=4)
+    scores = summary["selection"]["scores"]
+    assert set(scores) == {"model.safetensors", "model_step1.safetensors",
+                           "model_step2.safetensors"}
+    chosen = load_bundle(final).provenance
+    assert chosen["selected_from"] == min(scores, key=scores.get)
