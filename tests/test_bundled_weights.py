@@ -1,0 +1,46 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The shipped generator loads in both engines and animates real speech."""
+
+import numpy as np
+import pytest
+
+from model_runtime import backend
+from model_runtime.generate import ASSETS_DIR, DEFAULT_WEIGHTS, Request, generate
+from model_runtime.synthesis import Style
+from model_runtime.weights import load_bundle
+
+SPEECH = ASSETS_DIR / "speech" / "austen_0870.wav"
+TEXT = (ASSETS_DIR / "speech" / "austen_0870.txt").read_text()
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    assert DEFAULT_WEIGHTS.stat().st_size <= 20 * 2**20  # the issue's size limit
+    return load_bundle(DEFAULT_WEIGHTS)
+
+
+def test_metadata_says_what_it_is(bundle):
+    assert bundle.config.variant == "s2ag"
+    assert "CC BY-NC 4.0" in bundle.provenance["licence"]
+    assert len(bundle.speakers) == bundle.config.n_speakers >= 2
+    assert all("/" in name for name in bundle.speakers)  # (actor, style) labels
+    assert bundle.provenance["corpus_sha256"]
+
+
+def test_both_engines_generate_the_same_motion_from_real_speech(bundle):
+    request = Request(SPEECH, TEXT, n_samples=4, style=Style(speaker=3, seed=2))
+    out = {name: generate(bundle, request, engine=backend.load_engine(
+        bundle.config, bundle.generator, name)) for name in ("numpy", "torch")}
+    a, b = out["numpy"].dir_vec, out["torch"].dir_vec
+    assert a.shape == (4, 124, 27) and np.isfinite(a).all()
+    assert np.abs(a - b).max() <= 1e-4
+    wrist = a.reshape(4, -1, 9, 3)[:, :, [5, 8]]
+    assert np.abs(np.diff(wrist, axis=1)).mean() > 1e-3  # it moves
+
+
+def test_styles_and_variation_change_the_motion(bundle):
+    engine = backend.NumpyEngine(bundle.config, bundle.generator)
+    run = lambda **kw: generate(bundle, Request(SPEECH, TEXT, style=Style(**kw)),  # noqa: E731
+                                engine=engine).dir_vec[0]
+    assert np.abs(run(speaker=0, variation=0.0) - run(speaker=5, variation=0.0)).max() > 1e-3
+    assert np.abs(run(speaker=0, seed=1) - run(speaker=0, seed=2)).max() > 1e-4
