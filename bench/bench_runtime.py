@@ -117,17 +117,19 @@ def training_table(batch: int = 128, steps: int = 3):
         print(f"{name:8} {dt:8.2f} {batch / dt:10.1f}")
 
 
-def memory_table():
-    """Peak traced allocations during synthesis, for 1 and 30 minutes (numpy engine)."""
+def memory_table(full: bool):
+    """Peak traced allocations during synthesis, for 1 and 30 minutes (numpy engine).
+
+    Without `full`, the paper preset's long run is 5 minutes (30 takes minutes of CPU)."""
     wav, words = real_speech(60.0)
     vocab = Vocab.from_words(tokenize(" ".join(w.word for w in words)))
     print("\nPeak memory during synthesis (numpy engine, traced allocations, MB)")
     print(f"{'preset':8} {'speech':>7} {'K':>2} {'input':>7} {'output':>7} {'peak':>7} "
           f"{'working':>8} {'seconds':>8}")
-    for name in ("paper", "compact"):
+    for name, lengths in (("compact", (1, 30)), ("paper", (1, 30) if full else (1, 5))):
         cfg, tensors = random_model(name, vocab)
         engine = backend.NumpyEngine(cfg, tensors)
-        for minutes in (1, 30):
+        for minutes in lengths:
             long_wav = np.tile(wav, minutes)
             long_words = [TimedWord(w.word, w.start + 60 * m, w.end + 60 * m)
                           for m in range(minutes) for w in words]
@@ -169,13 +171,15 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-training", action="store_true")
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--full-memory", action="store_true",
+                    help="30 minutes of speech for the paper preset too (slow)")
     args = ap.parse_args()
     print(environment())
     synthesis_table(args.repeats)
     if not args.skip_training:
         training_table()
     if not args.skip_memory:
-        memory_table()
+        memory_table(args.full_memory)
 
 
 if __name__ == "__main__":

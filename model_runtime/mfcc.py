@@ -219,14 +219,21 @@ def window_features(wav16k: np.ndarray, starts, n_samples: int = WINDOW_SAMPLES,
     """Features of N windows wav16k[s:s + n_samples] (zero-padded past the end): (N, 37, F).
 
     Equals stacking `mfcc_feature` of each zero-padded window (F = 71 for 36,266 samples),
-    computed in one vectorised pass.
+    computed in one vectorised pass. Only the span the windows cover is converted and
+    padded, so memory follows the windows asked for, not the length of the speech.
     """
-    signal = _check_signal(wav16k)
+    raw = np.asarray(wav16k)
+    if raw.ndim != 1 or raw.size == 0:
+        _check_signal(raw)  # says what is wrong with it
     pad_mode = _check_pad_mode(pad_mode)
     n_samples = _check_window_length(n_samples)
-    starts = _check_starts(starts, signal.size)
-    padded = np.concatenate((signal, np.zeros(n_samples)))
-    windows = sliding_window_view(padded, n_samples)[starts]
+    starts = _check_starts(starts, raw.size)
+    if starts.size == 0:
+        return np.zeros((0, FEATURE_ROWS, frame_count(n_samples)), np.float32)
+    lo, hi = int(starts.min()), int(starts.max()) + n_samples
+    span = _check_signal(raw[lo:hi]) if lo < raw.size else np.zeros(0)
+    padded = np.concatenate((span, np.zeros(hi - lo - span.size)))
+    windows = sliding_window_view(padded, n_samples)[starts - lo]
     return _batch_features(windows, pad_mode)
 
 

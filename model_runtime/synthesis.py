@@ -19,7 +19,7 @@ import numpy as np
 
 from . import mfcc
 from .errors import S2AGInputError
-from .text import Vocab, words_to_frames
+from .text import Vocab, as_timed_word, words_in_window, words_to_frames
 
 FPS = 15
 SAMPLE_RATE = 16000
@@ -86,7 +86,9 @@ class Motion:
 def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window],
                   variant: str = "s2ag") -> tuple[np.ndarray, np.ndarray]:
     """(N, 34) word ids and the audio input of each window: (N, 37, 71) MFCC or (N, samples)."""
-    text = np.stack([words_to_frames(words, w.start_s, w.end_s, vocab, N_POSES) for w in windows])
+    # only the words these windows can see, so long speech is not quadratic in its words
+    span = words_in_window(words, windows[0].start_s, windows[-1].end_s)
+    text = np.stack([words_to_frames(span, w.start_s, w.end_s, vocab, N_POSES) for w in windows])
     starts = [w.audio_start for w in windows]
     if variant == "no_mfcc":
         padded = np.concatenate([wav16k, np.zeros(WINDOW_SAMPLES, np.float32)])
@@ -129,6 +131,7 @@ def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np
     if n_samples < 1:
         raise S2AGInputError(f"the number of style samples must be at least 1, got {n_samples}")
     wav16k = np.asarray(wav16k, np.float32)
+    words = [as_timed_word(w) for w in words]
     windows = plan_windows(len(wav16k))
     mean = np.asarray(mean_dir_vec, np.float32).reshape(27)
     z_mu, z_log_var = _style_distribution(engine, style, n_samples)
