@@ -19,7 +19,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .config import ModelConfig
+from .config import ModelConfig, tcn_aliases
+from .errors import S2AGInputError
 from .graph import affective_graphs
 from .skeleton import BODY_PARTS
 
@@ -325,10 +326,10 @@ def build_discriminator(cfg: ModelConfig) -> nn.Module:
 def load_tensors(module: nn.Module, tensors: dict) -> nn.Module:
     """Load canonical (alias-free) numpy tensors; aliases share storage, so they fill themselves."""
     own = module.state_dict()
-    missing = [k for k in own if k not in tensors and not _is_alias(k)]
+    aliases = _aliases(module)
+    missing = [k for k in own if k not in tensors and k not in aliases]
     unexpected = [k for k in tensors if k not in own]
     if missing or unexpected:
-        from .errors import S2AGInputError
         raise S2AGInputError(f"weights do not fit the model: missing {missing[:5]}, "
                              f"unexpected {unexpected[:5]}")
     with torch.no_grad():
@@ -337,11 +338,13 @@ def load_tensors(module: nn.Module, tensors: dict) -> nn.Module:
     return module
 
 
-def _is_alias(key: str) -> bool:
-    return ".net.0." in key or ".net.4." in key
+def _aliases(module: nn.Module) -> set:
+    """The TCN alias keys of a generator (config.tcn_aliases); discriminators have none."""
+    return set(tcn_aliases(module.cfg)) if isinstance(module, PoseGenerator) else set()
 
 
 def canonical_tensors(module: nn.Module) -> dict:
     """state_dict as numpy, TCN aliases dropped."""
+    aliases = _aliases(module)
     return {k: v.detach().cpu().numpy().copy() for k, v in module.state_dict().items()
-            if not _is_alias(k)}
+            if k not in aliases}
