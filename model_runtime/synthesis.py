@@ -91,8 +91,11 @@ def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window]
     text = np.stack([words_to_frames(span, w.start_s, w.end_s, vocab, N_POSES) for w in windows])
     starts = [w.audio_start for w in windows]
     if variant == "no_mfcc":
-        padded = np.concatenate([wav16k, np.zeros(WINDOW_SAMPLES, np.float32)])
-        audio = np.stack([padded[s:s + WINDOW_SAMPLES] for s in starts])
+        # each window's own samples, zero-padded past the end (no copy of the whole speech)
+        audio = np.zeros((len(starts), WINDOW_SAMPLES), np.float32)
+        for row, s in zip(audio, starts):
+            piece = wav16k[s:s + WINDOW_SAMPLES]
+            row[:len(piece)] = piece
     else:
         audio = mfcc.window_features(wav16k, starts, WINDOW_SAMPLES)
     return text, audio.astype(np.float32)
