@@ -50,17 +50,33 @@ def _classes():
     return (S2AG_AddonPreferences, *properties.classes, *operators.classes, *panel.classes)
 
 
+_cli_handle = None
+
+
+def cli_command(argv) -> int:
+    """`blender -c s2ag ...`: the command line of cli.py."""
+    from . import cli
+    return cli.main(argv)
+
+
 def register():
+    global _cli_handle
     from . import properties
 
     for cls in _classes():
         bpy.utils.register_class(cls)
     properties.register_props()
+    if hasattr(bpy.utils, "register_cli_command"):
+        _cli_handle = bpy.utils.register_cli_command("s2ag", cli_command)
 
 
 def unregister():
+    global _cli_handle
     from . import operators, properties, weights_cache
 
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
     operators.cancel_running()
     properties.unregister_props()
     for cls in reversed(_classes()):

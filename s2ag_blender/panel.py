@@ -95,6 +95,10 @@ class S2AG_PT_main(bpy.types.Panel):
         box.prop(settings, "variation")
         box.prop(settings, "expressiveness")
         box.prop(settings, "mirror")
+        row = box.row(align=True)
+        row.prop(settings, "seed_bvh")
+        if settings.seed_bvh:
+            row.prop(settings, "seed_bvh_frame")
         count = len(takes.batch_actions(settings))
         if count:
             row = box.row()

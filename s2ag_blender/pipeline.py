@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..model_runtime import backend, retarget, skeleton, subtitles
+from ..model_runtime import backend, bvh, retarget, skeleton, subtitles
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import Request, generate
@@ -48,7 +48,8 @@ def take_name(audio_name: str, style_name: str, index: int) -> str:
     return f"{audio_name} S2AG style {style_name} take {index}"
 
 
-def _weights(settings):
+def bundle_for_settings(settings):
+    """(cache key, ModelBundle) of the weights the settings name (the bundled ones by default)."""
     path = weights_cache.weights_file(bpy.path.abspath(settings.weights_path)
                                       if settings.weights_path else "")
     return weights_cache.bundle_for(path)
@@ -102,7 +103,7 @@ def prepare(context) -> Job:
     settings = scene.s2ag
     obj = rig.target_armature(context, settings)
     mapping, warnings, detected = _mapping(obj, settings)
-    key, bundle = _weights(settings)
+    key, bundle = bundle_for_settings(settings)
     backend.engine_name(settings.engine)  # a missing torch fails now; it loads in run()
     speech = audio_source.gather(scene, settings)
     track = text_sources.gather(scene, settings, speech.start_frame)
@@ -113,7 +114,12 @@ def prepare(context) -> Job:
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
     # the seed and the keys both come from the rig as Blender shows it at the start frame.
     probed, base = _probe_at(scene, obj, mapping, int(frame_start))
-    seed = retarget.seed_pose_directions(probed, mapping, {}, bundle.mean_dir_vec, frame=frame)
+    if settings.seed_bvh:
+        seed = bvh.seed_pose_from_bvh(bpy.path.abspath(settings.seed_bvh),
+                                      int(settings.seed_bvh_frame), bundle.mean_dir_vec)
+    else:
+        seed = retarget.seed_pose_directions(probed, mapping, {}, bundle.mean_dir_vec,
+                                             frame=frame)
     style, style_name = _style(settings, bundle)
     k = int(settings.n_samples)
     request = Request(speech=speech.samples, sample_rate=16000, n_samples=k, style=style,

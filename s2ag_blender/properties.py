@@ -110,6 +110,11 @@ class S2AG_Settings(bpy.types.PropertyGroup):
                                   "(1: as generated)")
     mirror: BoolProperty(name="Mirror", default=False,
                          description="Swap the character's left and right")
+    seed_bvh: StringProperty(name="Seed BVH", subtype='FILE_PATH',
+                             description="Start from a pose in this BVH file (empty: the "
+                             "rig's own pose at the start frame)")
+    seed_bvh_frame: IntProperty(name="Frame", default=0, min=0,
+                                description="The BVH frame (from 0) whose pose starts the motion")
 
     # --- model and output
     weights_path: StringProperty(name="Weights", subtype='FILE_PATH',

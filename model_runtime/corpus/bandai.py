@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bvh import Bvh, bvh_forward_kinematics, read_bvh
 from ..errors import S2AGInputError
 from ..skeleton import BONES
 
@@ -72,120 +73,6 @@ def labels_from_name(stem: str) -> tuple[str, str, str]:
     if len(parts) < 4 or not parts[0].startswith("dataset-"):
         raise S2AGInputError(f"{stem}: BVH name is not dataset-N_content_style_NNN")
     return parts[0], parts[1], parts[2]
-
-
-# --------------------------------------------------------------------------- BVH
-
-
-@dataclass
-class Bvh:
-    names: list          # joint names in file order (End Sites excluded)
-    parents: list        # parent index per joint, -1 for the root
-    offsets: np.ndarray  # (J, 3) cm
-    channels: list       # per joint, its channel names
-    frames: np.ndarray   # (F, total channels)
-    frame_time: float
-
-
-def _tokens(text: str) -> list[str]:
-    return text.replace("{", " { ").replace("}", " } ").split()
-
-
-def read_bvh(path) -> Bvh:
-    """Parse a BVH file; S2AGInputError names the file and what is wrong with it."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="strict")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise S2AGInputError(f"{path}: cannot read the BVH file ({exc})") from None
-    head, sep, motion = text.partition("MOTION")
-    if not sep:
-        raise S2AGInputError(f"{path}: no MOTION section, not a complete BVH file")
-    try:
-        bvh = _parse_hierarchy(_tokens(head))
-        bvh.frames, bvh.frame_time = _parse_motion(motion, sum(map(len, bvh.channels)))
-    except (ValueError, IndexError) as exc:
-        raise S2AGInputError(f"{path}: malformed BVH ({exc})") from None
-    return bvh
-
-
-def _parse_hierarchy(tok: list[str]) -> Bvh:
-    names, parents, offsets, channels = [], [], [], []
-    stack, i, pending_end = [], 0, False
-    while i < len(tok):
-        t = tok[i]
-        if t in ("ROOT", "JOINT"):
-            names.append(tok[i + 1])
-            parents.append(stack[-1] if stack else -1)
-            i += 2
-        elif t == "End":
-            pending_end = True
-            i += 2  # "End Site"
-        elif t == "{":
-            stack.append(None if pending_end else len(names) - 1)
-            i += 1
-        elif t == "}":
-            stack.pop()
-            pending_end = False
-            i += 1
-        elif t == "OFFSET":
-            if not pending_end:
-                offsets.append([float(v) for v in tok[i + 1:i + 4]])
-            i += 4
-        elif t == "CHANNELS":
-            n = int(tok[i + 1])
-            channels.append(tok[i + 2:i + 2 + n])
-            i += 2 + n
-        else:
-            i += 1
-    if not names or len(offsets) != len(names) or len(channels) != len(names):
-        raise ValueError("joint, OFFSET and CHANNELS counts differ")
-    return Bvh(names, parents, np.array(offsets, np.float64), channels, None, 0.0)
-
-
-def _parse_motion(text: str, n_channels: int) -> tuple[np.ndarray, float]:
-    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
-    n_frames = int(lines[0].split(":")[1])
-    frame_time = float(lines[1].split(":")[1])
-    rows = np.array([[float(v) for v in ln.split()] for ln in lines[2:2 + n_frames]])
-    if rows.shape != (n_frames, n_channels):
-        raise ValueError(f"expected {n_frames} frames of {n_channels} values, got {rows.shape}")
-    return rows, frame_time
-
-
-def _axis_rotation(axis: str, deg: np.ndarray) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    one, zero = np.ones_like(a), np.zeros_like(a)
-    rows = {"X": ((one, zero, zero), (zero, c, -s), (zero, s, c)),
-            "Y": ((c, zero, s), (zero, one, zero), (-s, zero, c)),
-            "Z": ((c, -s, zero), (s, c, zero), (zero, zero, one))}[axis]
-    return np.stack([np.stack(r, -1) for r in rows], -2)
-
-
-def bvh_forward_kinematics(bvh: Bvh) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (F, J, 3) in cm and world rotations (F, J, 3, 3) of every joint."""
-    n_frames = len(bvh.frames)
-    pos = np.zeros((n_frames, len(bvh.names), 3))
-    rot = np.zeros((n_frames, len(bvh.names), 3, 3))
-    col = 0
-    for j, chans in enumerate(bvh.channels):
-        values = bvh.frames[:, col:col + len(chans)]
-        col += len(chans)
-        local_t = np.broadcast_to(bvh.offsets[j], (n_frames, 3)).copy()
-        local_r = np.broadcast_to(np.eye(3), (n_frames, 3, 3)).copy()
-        for k, ch in enumerate(chans):
-            if ch.endswith("position"):
-                local_t[:, "XYZ".index(ch[0])] = values[:, k]  # replaces the OFFSET
-            elif ch.endswith("rotation"):
-                local_r = local_r @ _axis_rotation(ch[0], values[:, k])
-        p = bvh.parents[j]
-        if p < 0:
-            pos[:, j], rot[:, j] = local_t, local_r
-        else:
-            pos[:, j] = pos[:, p] + np.einsum("fij,fj->fi", rot[:, p], local_t)
-            rot[:, j] = rot[:, p] @ local_r
-    return pos, rot
 
 
 def bvh_to_ted10(bvh: Bvh, source: str = "BVH") -> dict:

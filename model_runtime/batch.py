@@ -1,0 +1,154 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Batch jobs for the command line, bpy-free: which speech goes with which text, and where
+each output goes. Everything is checked before anything is written.
+
+Pairs come from one audio + one text file, a folder (audio and text files with the same
+stem), or a manifest (CSV with columns audio,text[,name] or JSON: a list of
+{"audio", "text", "name"}), whose relative paths are read from the manifest's folder and may
+not leave it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import S2AGInputError
+
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif")
+TEXT_SUFFIXES = (".txt", ".srt", ".vtt", ".json")
+OUTPUT_SUFFIXES = {"blend": ".blend", "bvh": ".bvh", "rig_bvh": ".rig.bvh", "mp4": ".mp4"}
+
+
+@dataclass(frozen=True)
+class Pair:
+    name: str      # the outputs' stem
+    audio: Path
+    text: Path
+
+
+def _inside(path: Path, folder: Path, what: str) -> Path:
+    """`path` resolved; refuses one that leaves `folder` (.., absolute paths, symlinks)."""
+    resolved = path.resolve()
+    root = folder.resolve()
+    if resolved != root and root not in resolved.parents:
+        raise S2AGInputError(f"{what} '{path}' is outside {root}: manifest paths must stay "
+                             "inside the manifest's folder")
+    return resolved
+
+
+def _safe_name(name: str, where: str) -> str:
+    if not name or name in (".", "..") or any(c in name for c in '/\\\0') or name != name.strip():
+        raise S2AGInputError(f"{where}: the name {name!r} cannot be a file name (no slashes, "
+                             "not empty); output names must stay inside the output folder")
+    return name
+
+
+def pairs_from_folder(folder) -> list[Pair]:
+    """Audio files and the text file with the same stem; an audio file without one is a
+    Pair whose text is missing, so the run reports it instead of skipping it silently."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise S2AGInputError(f"the input folder {folder} does not exist")
+    files = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    texts = {}
+    for p in files:
+        if p.suffix.lower() in TEXT_SUFFIXES and not p.name.endswith(".words.json"):
+            texts.setdefault(p.stem, p)
+    for p in files:  # word timings beside a transcript: prefer them (they carry timing)
+        if p.name.endswith(".words.json"):
+            texts[p.name[: -len(".words.json")]] = p
+    pairs = [Pair(p.stem, p, texts.get(p.stem, folder / f"{p.stem}.txt"))
+             for p in files if p.suffix.lower() in AUDIO_SUFFIXES]
+    if not pairs:
+        raise S2AGInputError(f"{folder} holds no audio files ({', '.join(AUDIO_SUFFIXES)})")
+    return pairs
+
+
+def _manifest_rows(path: Path) -> list[dict]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise S2AGInputError(f"cannot read the manifest {path} ({exc})") from None
+    if path.suffix.lower() == ".json":
+        try:
+            rows = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise S2AGInputError(f"{path}: not valid JSON ({exc})") from None
+        if isinstance(rows, dict):
+            rows = rows.get("pairs")
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise S2AGInputError(f"{path}: a JSON manifest is a list of objects with 'audio' "
+                                 "and 'text' (or {\"pairs\": [...]})")
+        return rows
+    reader = csv.DictReader(text.splitlines())
+    if not reader.fieldnames or not {"audio", "text"} <= {f.strip() for f in reader.fieldnames}:
+        raise S2AGInputError(f"{path}: a CSV manifest needs a header with the columns audio,text "
+                             "(and optionally name)")
+    return [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
+
+
+def pairs_from_manifest(path) -> list[Pair]:
+    path = Path(path)
+    if not path.is_file():
+        raise S2AGInputError(f"the manifest {path} does not exist")
+    base = path.parent
+    pairs, names = [], set()
+    for i, row in enumerate(_manifest_rows(path), start=1):
+        where = f"{path} entry {i}"
+        if not row.get("audio") or not row.get("text"):
+            raise S2AGInputError(f"{where}: needs both 'audio' and 'text'")
+        audio = _inside(base / str(row["audio"]), base, f"{where}: audio")
+        text = _inside(base / str(row["text"]), base, f"{where}: text")
+        name = _safe_name(str(row.get("name") or audio.stem), where)
+        if name in names:
+            raise S2AGInputError(f"{where}: the name '{name}' is used twice; give each entry "
+                                 "its own 'name'")
+        names.add(name)
+        pairs.append(Pair(name, audio, text))
+    if not pairs:
+        raise S2AGInputError(f"the manifest {path} lists no pairs")
+    return pairs
+
+
+def check_output_folder(folder) -> Path:
+    """The output folder must exist and be writable (we never create a mistyped path)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise S2AGInputError(f"the output folder {folder} does not exist: create it first")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise S2AGInputError(f"the output folder {folder} is not writable: pick another one "
+                             "or fix its permissions")
+    return folder.resolve()
+
+
+def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str],
+                 overwrite: bool) -> dict[str, dict[str, Path]]:
+    """name -> kind -> path; refuses existing files unless `overwrite`, names them all."""
+    plan, existing = {}, []
+    for pair in pairs:
+        paths = {}
+        for kind in kinds:
+            p = out_dir / f"{pair.name}{OUTPUT_SUFFIXES[kind]}"
+            _inside(p, out_dir, "output")
+            if p.exists() and not overwrite:
+                existing.append(p.name)
+            paths[kind] = p
+        plan[pair.name] = paths
+    if existing:
+        shown = ", ".join(existing[:5]) + (f" and {len(existing) - 5} more"
+                                           if len(existing) > 5 else "")
+        raise S2AGInputError(f"{out_dir} already holds {shown}: pass --overwrite to replace "
+                             "them, or choose another output folder")
+    return plan
+
+
+def partial_path(final: Path) -> Path:
+    """Where an output is written before it is complete; renamed onto `final` at the end.
+
+    The suffix stays last so tools that pick a format by extension (Blender, FFmpeg) work.
+    """
+    return final.with_name(f".{final.stem}.partial{final.suffix}")

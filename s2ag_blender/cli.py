@@ -1,0 +1,421 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The command line: `blender -c s2ag ...` (registered by the extension) and
+`python -m s2ag_blender ...` (the bpy module). Animates a rig from speech and text, for one
+pair or a batch, and writes a .blend, BVH files and an MP4 preview.
+
+Every option and input is checked before anything is written; each output is written to a
+hidden partial file and renamed into place only when all of that pair's outputs are done, so
+a failure leaves nothing half-written. Exit status: 0 all done, 1 some pairs failed (each is
+reported with its reason), 2 bad options or inputs (nothing was done).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+
+from ..model_runtime import batch, bvh
+from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.generate import ASSETS_DIR
+from ..model_runtime.progress_bar import ProgressBar
+from ..model_runtime.synthesis import FPS as MODEL_FPS
+from . import mannequin, pipeline, preview, rig
+
+PROG = "s2ag"
+OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
+DEMO_AUDIO = ASSETS_DIR / "speech" / "austen_0870.wav"
+DEMO_TEXT = ASSETS_DIR / "speech" / "austen_0870.txt"
+_FRACTIONAL_RATES = {23.976: 24, 29.97: 30, 47.952: 48, 59.94: 60}
+
+
+class UsageError(Exception):
+    """Bad options or inputs: reported, exit 2, nothing done."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{message} (see --help)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(
+        prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Animate a rig with S2AG co-speech gestures from speech and its text, "
+                    "without a screen.",
+        epilog="Inputs: --audio + --text (one pair), --input-folder (audio and text files "
+               "with the same name: a.wav + a.txt/.srt/.vtt/.json), or --manifest (CSV with "
+               "columns audio,text[,name] or a JSON list of {\"audio\", \"text\", \"name\"}; "
+               "paths relative to the manifest, inside its folder). --demo uses the bundled "
+               "speech.\nOutputs go to --out as <name>.blend, <name>.bvh (the generated "
+               "10-joint motion), <name>.rig.bvh (the keyed rig, Blender's exporter) and "
+               "<name>.mp4. Existing files are refused unless --overwrite.\nExit status: 0 "
+               "done, 1 some pairs failed, 2 bad options or inputs.")
+    src = ap.add_argument_group("inputs")
+    src.add_argument("--audio", type=Path, help="a speech file (WAV, FLAC, OGG, MP3...)")
+    src.add_argument("--text", type=Path, help="its text: .txt (aligned automatically), "
+                     ".srt/.vtt subtitles or a Whisper-style word-timing .json")
+    src.add_argument("--input-folder", type=Path, help="a folder of audio/text pairs")
+    src.add_argument("--manifest", type=Path, help="a CSV or JSON list of pairs")
+    src.add_argument("--demo", action="store_true",
+                     help="the bundled public-domain speech and its transcript")
+    src.add_argument("--blend", type=Path, help="a .blend whose rig to animate (it is only "
+                     "read; default: the S2AG demo mannequin in an empty scene)")
+    src.add_argument("--rig", help="the armature object in --blend (default: the active "
+                     "object if it is an armature, else the only armature)")
+    out = ap.add_argument_group("outputs")
+    out.add_argument("--out", type=Path, help="output folder (must exist and be writable)")
+    out.add_argument("--outputs", default="blend",
+                     help="comma-separated, any of blend,bvh,rig_bvh,mp4 (default: blend; "
+                          "--demo: all)")
+    out.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    out.add_argument("--resolution", default="480x270", help="MP4 size WxH (default 480x270)")
+    out.add_argument("--side-by-side", type=int, default=1, metavar="N",
+                     help="lay the first N style samples side by side in the MP4 (default 1)")
+    out.add_argument("--fps", type=float, help="scene frame rate for keys and video, e.g. 24, "
+                     "30, 23.976 (default: the .blend's, or 24)")
+    sty = ap.add_argument_group("style")
+    sty.add_argument("--style", help="a speaker style stored in the weights, by name or index "
+                     "(default: the first)")
+    sty.add_argument("--samples", type=int, default=8, help="style samples made in one pass, "
+                     "each a take (action) on the rig (default 8)")
+    sty.add_argument("--sample", type=int, default=0, help="the take the rig plays and the "
+                     "BVH/MP4 show (default 0)")
+    sty.add_argument("--seed", type=int, default=0, help="random seed (same seed, same takes)")
+    sty.add_argument("--variation", type=float, default=1.0,
+                     help="how far takes stray from the style, 0 = its mean (default 1)")
+    sty.add_argument("--expressiveness", type=float, default=1.0,
+                     help="scales motion around the mean pose (default 1)")
+    sty.add_argument("--mirror", action="store_true", help="swap left and right")
+    sty.add_argument("--seed-bvh", type=Path, help="take the starting pose from this BVH "
+                     "(default: the rig's pose at the start frame)")
+    sty.add_argument("--seed-bvh-frame", type=int, default=0, help="its frame (default 0)")
+    mdl = ap.add_argument_group("model")
+    mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
+                     "checkpoint; default: the bundled weights)")
+    mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"))
+    ap.add_argument("--verbose", action="store_true", help="show Blender's own render log")
+    return ap
+
+
+# --------------------------------------------------------------------------- checking options
+
+@dataclass
+class Options:
+    args: argparse.Namespace
+    pairs: list
+    kinds: list
+    out_dir: Path
+    plan: dict
+    resolution: tuple
+    fps: tuple | None
+
+
+def _fps(value: float | None):
+    if value is None:
+        return None
+    if not value > 0 or value > 1000:
+        raise UsageError(f"--fps must be a positive rate such as 24, 30 or 23.976; got {value}")
+    for rate, base in _FRACTIONAL_RATES.items():
+        if abs(value - rate) < 1e-3:
+            return base, 1.001
+    if abs(value - round(value)) < 1e-6:
+        return int(round(value)), 1.0
+    return int(round(value)), round(value) / value
+
+
+def _resolution(text: str) -> tuple:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--resolution must be WxH such as 480x270; got '{text}'") from None
+    if not (16 <= w <= 7680 and 16 <= h <= 4320):
+        raise UsageError(f"--resolution {w}x{h} is out of range (16x16 to 7680x4320)")
+    return w + w % 2, h + h % 2   # H.264 needs even sizes
+
+
+def _pairs(args) -> list:
+    given = [n for n in ("audio", "input_folder", "manifest", "demo") if getattr(args, n)]
+    if len(given) != 1:
+        raise UsageError("give one input: --audio with --text, --input-folder, --manifest or "
+                         "--demo")
+    if args.demo:
+        return [batch.Pair("s2ag_demo", DEMO_AUDIO, DEMO_TEXT)]
+    if args.audio:
+        if args.text is None:
+            raise UsageError("--audio needs --text (the transcript or subtitles of the speech)")
+        return [batch.Pair(args.audio.stem, args.audio, args.text)]
+    if args.text is not None:
+        raise UsageError("--text goes with --audio; a folder or manifest names its own texts")
+    if args.input_folder:
+        return batch.pairs_from_folder(args.input_folder)
+    return batch.pairs_from_manifest(args.manifest)
+
+
+def check_options(args) -> Options:
+    pairs = _pairs(args)
+    kinds = [k.strip().replace("-", "_") for k in
+             ("blend,bvh,rig_bvh,mp4" if args.demo and args.outputs == "blend"
+              else args.outputs).split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in OUTPUT_KINDS]
+    if unknown or not kinds:
+        raise UsageError(f"--outputs takes blend, bvh, rig_bvh, mp4; got '{args.outputs}'")
+    if args.out is None:
+        raise UsageError("--out is required: the folder the outputs go to")
+    out_dir = batch.check_output_folder(args.out)
+    if not 1 <= args.samples <= 32:
+        raise UsageError(f"--samples must be 1-32; got {args.samples}")
+    if not 0 <= args.sample < args.samples:
+        raise UsageError(f"--sample must be 0-{args.samples - 1} (one of the --samples takes)")
+    if not 1 <= args.side_by_side <= args.samples:
+        raise UsageError(f"--side-by-side must be 1-{args.samples} (at most --samples)")
+    if args.variation < 0 or args.expressiveness < 0:
+        raise UsageError("--variation and --expressiveness must be 0 or more")
+    for flag, path in (("--blend", args.blend), ("--weights", args.weights),
+                       ("--seed-bvh", args.seed_bvh)):
+        if path is not None and not path.is_file():
+            raise UsageError(f"{flag} {path} does not exist")
+    if args.blend is not None and args.blend.suffix.lower() != ".blend":
+        raise UsageError(f"--blend {args.blend} is not a .blend file")
+    if args.seed_bvh is not None:
+        bvh.seed_pose_from_bvh(args.seed_bvh, args.seed_bvh_frame)  # fails now, not per pair
+    plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite)
+    if args.blend is not None:
+        source = args.blend.resolve()
+        for paths in plan.values():
+            if paths.get("blend") == source:
+                raise UsageError(f"the output {source} is the input --blend: choose another "
+                                 "--out, the input file is never overwritten")
+    return Options(args, pairs, kinds, out_dir, plan, _resolution(args.resolution),
+                   _fps(args.fps))
+
+
+# --------------------------------------------------------------------------- one pair
+
+def _fresh_scene(args):
+    """The input .blend re-opened, or an empty scene with the demo mannequin; -> armature."""
+    if args.blend is not None:
+        bpy.ops.wm.open_mainfile(filepath=str(args.blend.resolve()), load_ui=False)
+        return _find_rig(args.blend, args.rig)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    return mannequin.build(bpy.context)
+
+
+def _find_rig(blend: Path, name: str | None):
+    arms = [o for o in bpy.data.objects if o.type == 'ARMATURE']
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None or obj.type != 'ARMATURE':
+            listed = ", ".join(o.name for o in arms) or "none"
+            raise UsageError(f"{blend} has no armature named '{name}' (armatures: {listed})")
+        return obj
+    if not arms:
+        raise UsageError(f"{blend} has no armature: add a rig to it, or leave out --blend to "
+                         "animate the S2AG demo mannequin")
+    active = bpy.context.view_layer.objects.active
+    if active is not None and active.type == 'ARMATURE':
+        return active
+    if len(arms) > 1:
+        raise UsageError(f"{blend} has several armatures ({', '.join(o.name for o in arms)}): "
+                         "pick one with --rig")
+    return arms[0]
+
+
+def _add_speech(scene, audio: Path):
+    if not audio.is_file():
+        raise S2AGInputError(f"the audio file {audio} does not exist")
+    se = scene.sequence_editor or scene.sequence_editor_create()
+    strips = se.strips if hasattr(se, "strips") else se.sequences
+    used = {s.channel for s in (se.strips_all if hasattr(se, "strips_all")
+                                else se.sequences_all)}
+    channel = next(c for c in range(1, 129) if c not in used)
+    try:
+        return strips.new_sound("S2AG " + audio.stem, str(audio.resolve()), channel,
+                                scene.frame_start)
+    except RuntimeError as exc:
+        raise S2AGInputError(f"{audio}: Blender cannot open it as sound ({exc}); convert it "
+                             "to WAV") from None
+
+
+def _style_value(bundle, style: str | None) -> str:
+    if style is None:
+        return "0"
+    names = list(bundle.speakers)
+    if style.isdigit() and int(style) < len(names):
+        return style
+    if style in names:
+        return str(names.index(style))
+    raise S2AGInputError(f"the weights have no style '{style}'; they have: "
+                         f"{', '.join(names)} (or an index 0-{len(names) - 1})")
+
+
+def _configure(scene, obj, pair, opts: Options, strip) -> None:
+    a = opts.args
+    if opts.fps is not None:
+        scene.render.fps, scene.render.fps_base = opts.fps
+    s = scene.s2ag
+    s.target = obj
+    s.audio_source, s.sound_strip, s.start_at = 'STRIP', strip.name, 'STRIP'
+    s.text_source, s.text_file = 'FILE', str(Path(pair.text).resolve())
+    s.n_samples, s.seed = a.samples, a.seed
+    s.variation, s.expressiveness, s.mirror = a.variation, a.expressiveness, a.mirror
+    s.weights_path = str(a.weights.resolve()) if a.weights else ""
+    s.engine = a.engine
+    s.seed_bvh = str(a.seed_bvh.resolve()) if a.seed_bvh else ""
+    s.seed_bvh_frame = a.seed_bvh_frame
+    _key, bundle = pipeline.bundle_for_settings(s)
+    s.style = _style_value(bundle, a.style)
+    if not len(s.bone_map):
+        rig.fill_settings(s, rig.detect_mapping(obj))
+
+
+@contextlib.contextmanager
+def _quiet(enabled: bool):
+    """Blender prints a line per rendered frame to stdout (fd 1); hide it unless --verbose."""
+    if not enabled:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
+    import addon_utils
+    if not hasattr(bpy.ops.export_anim, "bvh") or "io_anim_bvh" not in \
+            bpy.context.preferences.addons:
+        addon_utils.enable("io_anim_bvh", default_set=False)
+    view_layer = bpy.context.view_layer
+    for o in view_layer.objects:
+        o.select_set(False)
+    view_layer.objects.active = obj
+    obj.select_set(True)
+    ret = bpy.ops.export_anim.bvh(filepath=str(path), check_existing=False, frame_start=first,
+                                  frame_end=last, rotate_mode='NATIVE',
+                                  root_transform_only=False)
+    if ret != {'FINISHED'} or not path.is_file():
+        raise S2AGInputError(f"Blender's BVH exporter did not write {path.name}")
+
+
+def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
+    """Animate one pair and write its outputs; returns what was written. All or nothing."""
+    a = opts.args
+    obj = _fresh_scene(a)
+    scene = bpy.context.scene
+    strip = _add_speech(scene, Path(pair.audio))
+    _configure(scene, obj, pair, opts, strip)
+    bar.update("reading", 0.0)
+    job = pipeline.prepare(bpy.context)
+    motion = pipeline.run(job, progress=lambda d, t: bar.update("generating", 0.6 * d / t))
+    bar.update("keying", 0.6)
+    written = pipeline.write(bpy.context, job, motion)
+    scene.s2ag.style_sample = a.sample
+    rate = scene.render.fps / scene.render.fps_base
+    first = job.frame_start
+    duration = len(job.request.speech) / 16000
+    last = first + max(int(round(duration * rate)), 1) - 1
+    scene.frame_start, scene.frame_end = first, last
+    for w in job.warnings:
+        bar.stream.write(f"{bar.label} warning: {w}\n")
+
+    finals = opts.plan[pair.name]
+    partials = {k: batch.partial_path(p) for k, p in finals.items()}
+    try:
+        for p in partials.values():
+            p.unlink(missing_ok=True)
+        if "bvh" in partials:
+            directions = pipeline.shaped_motion(job, motion)[a.sample]
+            bvh.write_text_atomically(partials["bvh"], bvh.ten_joint_bvh_text(
+                directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
+        if "rig_bvh" in partials:
+            _export_rig_bvh(obj, partials["rig_bvh"], first, last)
+        if "blend" in partials:
+            bar.update("saving .blend", 0.65)
+            bpy.ops.wm.save_as_mainfile(filepath=str(partials["blend"]), copy=True,
+                                        check_existing=False)
+        if "mp4" in partials:
+            preview.stage(scene, obj, job.mapping, written, (first, last), opts.resolution,
+                          side_by_side=a.side_by_side)
+            n = last - first + 1
+            t0 = time.perf_counter()
+            with _quiet(not a.verbose):
+                preview.render_mp4(scene, partials["mp4"], on_frame=lambda f: bar.update(
+                    "rendering", 0.7 + 0.3 * (f - first + 1) / n))
+            render_s = time.perf_counter() - t0
+            if not partials["mp4"].is_file():
+                raise S2AGInputError("the preview render wrote no video")
+        for kind, p in partials.items():
+            os.replace(p, finals[kind])
+    except BaseException:
+        for p in partials.values():
+            p.unlink(missing_ok=True)
+        raise
+    info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
+            "outputs": {k: str(p) for k, p in finals.items()}}
+    if "mp4" in partials:
+        info["render_fps"] = (last - first + 1) / render_s
+    return info
+
+
+# --------------------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        opts = check_options(args)
+        if args.blend is not None:
+            _fresh_scene(args)   # a .blend without a (the) rig fails before anything runs
+    except (UsageError, S2AGInputError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    results, failed = [], []
+    t0 = time.perf_counter()
+    for i, pair in enumerate(opts.pairs, start=1):
+        bar = ProgressBar(f"[{i}/{len(opts.pairs)}] {pair.name}")
+        t = time.perf_counter()
+        try:
+            info = run_pair(pair, opts, bar)
+        except (S2AGInputError, UsageError) as exc:
+            bar.done(f"FAILED: {exc}")
+            failed.append((pair.name, str(exc)))
+            continue
+        except Exception as exc:  # a bug or a Blender error: report it, go on with the rest
+            import traceback
+            traceback.print_exc()
+            bar.done(f"FAILED: {type(exc).__name__}: {exc}")
+            failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
+            continue
+        bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes, "
+                 f"{info['frames']} frames at {info['fps']:g} fps")
+        results.append((pair.name, info))
+    total = time.perf_counter() - t0
+    print(f"{PROG}: {len(results)} of {len(opts.pairs)} done, {len(failed)} failed, "
+          f"{total:.1f} s")
+    for name, info in results:
+        for kind, path in info["outputs"].items():
+            print(f"  {name}: {kind:8s} {path}")
+    for name, reason in failed:
+        print(f"  {name}: FAILED: {reason}")
+    return 1 if failed else 0

@@ -1,0 +1,156 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Preview videos: Workbench, H.264 MP4 with the scene's speech, a camera that frames the
+upper body by itself, optionally several style samples side by side.
+
+`stage` changes the open scene (copies of the rig, a camera, render settings), so the command
+line calls it after the .blend is saved; `render_mp4` writes the video.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
+
+from ..model_runtime import retarget
+from . import keyframes
+
+CAMERA_NAME = "S2AG Preview Camera"
+MARGIN = 1.12          # room around the motion's extent
+FRAME_SAMPLES = 24     # frames sampled to measure how far the arms reach
+
+
+def _upper_body_bones(obj, mapping) -> list[str]:
+    """The mapped bones and everything below them (hands, fingers, head tips): not the legs,
+    which hang from the hips."""
+    mapped = set(mapping.values())
+    out = []
+    for bone in obj.data.bones:
+        b = bone
+        while b is not None and b.name not in mapped:
+            b = b.parent
+        if b is not None:
+            out.append(bone.name)
+    return out
+
+
+def _points(objs, bones_of, frames) -> np.ndarray:
+    """World positions of the bones' heads and tails over the sampled frames."""
+    scene = bpy.context.scene
+    here = scene.frame_current
+    pts = []
+    try:
+        for f in frames:
+            scene.frame_set(int(f))
+            for obj in objs:
+                mw = obj.matrix_world
+                for name in bones_of[obj.name]:
+                    pb = obj.pose.bones[name]
+                    pts.append(tuple(mw @ pb.head))
+                    pts.append(tuple(mw @ pb.tail))
+    finally:
+        scene.frame_set(here)
+    return np.array(pts)
+
+
+def _duplicate(obj, action, offset: Vector, collection):
+    """A copy of the rig and of the meshes it deforms, playing `action`, moved by `offset`."""
+    twin = obj.copy()
+    twin.animation_data_clear()
+    collection.objects.link(twin)
+    twin.matrix_world = Matrix.Translation(offset) @ obj.matrix_world
+    keyframes.assign_take(twin, action)
+    for child in [c for c in bpy.data.objects if c.parent == obj]:
+        c2 = child.copy()
+        collection.objects.link(c2)
+        c2.parent = twin
+        c2.matrix_parent_inverse = child.matrix_parent_inverse.copy()
+        for mod in c2.modifiers:
+            if mod.type == 'ARMATURE' and mod.object == obj:
+                mod.object = twin
+    return twin
+
+
+def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=None,
+          side_by_side: int = 1):
+    """Set the scene up to render the preview: copies of the rig for extra takes, a camera
+    framing them all, Workbench and video settings. Returns the camera object."""
+    first, last = frame_range
+    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj), mapping)
+    left, back, up = (Vector(frame[:, i]) for i in range(3))
+    rigs = [obj]
+    if side_by_side > 1:
+        keyframes.assign_take(obj, actions[0])
+        span = _points([obj], {obj.name: _upper_body_bones(obj, mapping)},
+                       np.linspace(first, last, 6))
+        width = float(np.ptp(span @ np.array(left), axis=0)) * 1.15 if len(span) else 1.0
+        collection = scene.collection
+        for i, action in enumerate(actions[1:side_by_side], start=1):
+            # Sample 0 at the image's left; the character's left is the image's right.
+            rigs.append(_duplicate(obj, action, left * (width * i), collection))
+    bones_of = {r.name: _upper_body_bones(r, mapping) for r in rigs}
+    pts = _points(rigs, bones_of, np.linspace(first, last, FRAME_SAMPLES))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = Vector(((lo + hi) / 2).tolist())
+    extent_x = float(np.ptp(pts @ np.array(left)))
+    extent_y = float(np.ptp(pts @ np.array(up)))
+    depth = float(np.ptp(pts @ np.array(back)))
+
+    rx, ry = resolution
+    cam_data = bpy.data.cameras.new(CAMERA_NAME)
+    cam_data.type = 'ORTHO'
+    cam_data.sensor_fit = 'AUTO'   # ortho_scale spans the wider side of the image
+    aspect = rx / ry
+    wide = max(extent_x, extent_y * aspect) if aspect >= 1 else max(extent_y, extent_x / aspect)
+    cam_data.ortho_scale = max(wide, 1e-3) * MARGIN
+    distance = depth + cam_data.ortho_scale * 2
+    cam_data.clip_end = distance * 4
+    cam = bpy.data.objects.new(CAMERA_NAME, cam_data)
+    scene.collection.objects.link(cam)
+    # The camera looks down its -Z with +Y up, from in front of the character; facing it, the
+    # character's left is the image's right.
+    forward = -back
+    rot = Matrix((tuple(left), tuple(up), tuple(forward))).transposed()
+    cam.matrix_world = Matrix.Translation(centre + forward * distance) @ rot.to_4x4()
+    scene.camera = cam
+
+    render = scene.render
+    render.engine = 'BLENDER_WORKBENCH'
+    render.resolution_x, render.resolution_y, render.resolution_percentage = rx, ry, 100
+    if fps is not None:
+        render.fps, render.fps_base = fps
+    if scene.world is None:                # no world renders black: a neutral grey backdrop
+        scene.world = bpy.data.worlds.new("S2AG Preview")
+        scene.world.color = (0.42, 0.45, 0.5)
+    scene.display.render_aa = 'OFF'        # previews: speed over smooth edges
+    scene.display.shading.light = 'STUDIO'
+    scene.display.shading.color_type = 'OBJECT'
+    render.use_compositing = False
+    render.film_transparent = False
+    image = render.image_settings
+    if hasattr(image, "media_type"):       # 5.0: pick video before the file format
+        image.media_type = 'VIDEO'
+    image.file_format = 'FFMPEG'
+    ff = render.ffmpeg
+    ff.format, ff.codec, ff.audio_codec = 'MPEG4', 'H264', 'AAC'
+    ff.constant_rate_factor = 'MEDIUM'
+    ff.audio_channels = 'MONO'
+    ff.audio_mixrate = 48000
+    scene.frame_start, scene.frame_end = int(first), int(last)
+    return cam
+
+
+def render_mp4(scene, path, on_frame=None) -> None:
+    """Render the scene's frame range to `path` (an .mp4) with its sound strips muxed in."""
+    scene.render.filepath = str(path)
+    scene.render.use_file_extension = False
+
+    def written(_scene, *_args):
+        if on_frame is not None:
+            on_frame(_scene.frame_current)
+
+    bpy.app.handlers.render_write.append(written)
+    try:
+        bpy.ops.render.render(animation=True, scene=scene.name)
+    finally:
+        bpy.app.handlers.render_write.remove(written)
