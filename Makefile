@@ -1,6 +1,6 @@
 # S2AG for Blender: set up, test, demo and package.
 #
-#   make demo       speech in shared/data -> a motion file under out/
+#   make demo       the bundled speech -> the demo mannequin keyed: out/s2ag_demo.{blend,bvh,rig.bvh,mp4}
 #   make test       ruff, then the test suite (sets up .venv and system packages first)
 #   make lint       ruff only
 #   make bench      the runtime benchmark
@@ -78,8 +78,11 @@ test: venv sysdeps
 	$(PY) -m ruff check .
 	$(PY) -m pytest tests -q
 
-demo: venv
-	$(PY) -m model_runtime.demo
+# The whole main job headless: bundled speech + transcript -> mannequin -> .blend, BVH, MP4.
+# It replaces its own files in out/ (--overwrite), nothing else.
+demo: venv sysdeps
+	mkdir -p out
+	$(PY) -m s2ag_blender --demo --out out --overwrite
 
 bench: venv
 	$(PY) bench/bench_runtime.py

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
-import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,9 +119,12 @@ def check_output_folder(folder) -> Path:
     folder = Path(folder)
     if not folder.is_dir():
         raise S2AGInputError(f"the output folder {folder} does not exist: create it first")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise S2AGInputError(f"the output folder {folder} is not writable: pick another one "
-                             "or fix its permissions")
+    try:  # a real write: access() says yes to root on read-only mounts and pseudo-filesystems
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".s2ag-write-test-"):
+            pass
+    except OSError as exc:
+        raise S2AGInputError(f"the output folder {folder} is not writable ({exc.strerror}): "
+                             "pick another one or fix its permissions") from None
     return folder.resolve()
 
 

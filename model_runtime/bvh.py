@@ -285,7 +285,7 @@ def _bone_matrix(head: np.ndarray, tail: np.ndarray) -> np.ndarray:
     return m
 
 
-def _tails(bvh: Bvh, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+def bone_tails(bvh: Bvh, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Where each joint's bone ends, as Blender's importer places it: its only child, the
     mean of several children, or its End Site. (..., J, 3); NaN where there is none."""
     tails = np.full_like(pos, np.nan)
@@ -316,7 +316,7 @@ def seed_pose_from_bvh(path, frame: int = 0, mean_dir_vec=TED_MEAN_DIR_VEC) -> n
     one = Bvh(bvh.names, bvh.parents, bvh.offsets, bvh.channels, bvh.frames[frame:frame + 1],
               bvh.frame_time, bvh.end_sites)
     pos, rot = bvh_forward_kinematics(one)
-    pos, tails = pos[0], _tails(bvh, pos, rot)[0]
+    pos, tails = pos[0], bone_tails(bvh, pos, rot)[0]
     bones = {}
     for j, name in enumerate(bvh.names):
         if np.isfinite(tails[j]).all() and np.linalg.norm(tails[j] - pos[j]) > 1e-6:

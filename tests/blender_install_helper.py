@@ -52,6 +52,10 @@ def main(zip_path):
     result["addon_id"] = bpy_layer.ADDON_ID
     result["engine"] = bpy_layer.runtime_engine_name()
     result["top_level_model_runtime_imported"] = "model_runtime" in sys.modules
+    # `blender -c s2ag` is registered on enable; the registered function is the command line.
+    result["cli_registered"] = bpy_layer._cli_handle is not None
+    result["cli_help_exit"] = bpy_layer.cli_command(["--help"])
+    result["cli_bad_option_exit"] = bpy_layer.cli_command(["--no-such-option"])
 
     # 3. The preferences are registered under the add-on's id and draw.
     addon_prefs = prefs.addons[MODULE].preferences
@@ -66,6 +70,7 @@ def main(zip_path):
     result["enabled_after_uninstall"] = MODULE in prefs.addons
     result["installed_dir_exists"] = os.path.exists(os.path.join(repo.directory, PKG_ID))
     result["preferences_class_still_registered"] = hasattr(bpy.types, "S2AG_AddonPreferences")
+    result["cli_registered_after_uninstall"] = bpy_layer._cli_handle is not None
 
     print("RESULT:" + json.dumps(result), flush=True)
     return 0

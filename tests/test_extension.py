@@ -34,6 +34,9 @@ REQUIRED_FILES = {
     "LICENSE",
     "model_runtime/__init__.py",
     "s2ag_blender/__init__.py",
+    "s2ag_blender/__main__.py",
+    "s2ag_blender/cli.py",
+    "model_runtime/bvh.py",
 }
 
 
@@ -151,7 +154,12 @@ def test_zip_installs_enables_and_uninstalls_in_bpy(built_zip, tmp_path):
     assert r["engine"] in {"torch", "numpy", "unknown"}, r
     assert r["preferences_labels"][0] == f"Inference engine: {r['engine']}", r
 
+    assert r["cli_registered"], r
+    assert (r["cli_help_exit"], r["cli_bad_option_exit"]) == (0, 2), r
+    assert "usage: s2ag" in proc.stdout, log
+
     assert r["uninstall"] == ["FINISHED"], log
+    assert not r["cli_registered_after_uninstall"], r
     assert not r["enabled_after_uninstall"], log
     assert not r["installed_dir_exists"], log
     assert not r["preferences_class_still_registered"], log

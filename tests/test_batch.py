@@ -1,0 +1,73 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""model_runtime.batch: pairing, manifests, output plans, refusals."""
+
+import json
+
+import pytest
+
+from model_runtime import batch
+from model_runtime.errors import S2AGInputError
+
+
+def _touch(folder, *names):
+    for n in names:
+        (folder / n).write_bytes(b"x")
+
+
+def test_folder_pairs_by_name_and_keeps_unpaired_audio(tmp_path):
+    _touch(tmp_path, "a.wav", "a.txt", "b.flac", "b.srt", "b.words.json", "c.wav", "notes.md")
+    pairs = batch.pairs_from_folder(tmp_path)
+    assert [(p.name, p.audio.name, p.text.name) for p in pairs] == [
+        ("a", "a.wav", "a.txt"), ("b", "b.flac", "b.words.json"), ("c", "c.wav", "c.txt")]
+    assert not pairs[2].text.exists()   # reported by the run, not dropped silently
+
+
+def test_manifests_csv_and_json(tmp_path):
+    _touch(tmp_path, "x.wav", "x.txt")
+    (tmp_path / "sub").mkdir()
+    _touch(tmp_path / "sub", "y.wav", "y.srt")
+    (tmp_path / "m.csv").write_text("audio,text,name\nx.wav,x.txt,\nsub/y.wav,sub/y.srt,line2\n")
+    (tmp_path / "m.json").write_text(json.dumps([{"audio": "x.wav", "text": "x.txt"}]))
+    assert [p.name for p in batch.pairs_from_manifest(tmp_path / "m.csv")] == ["x", "line2"]
+    assert batch.pairs_from_manifest(tmp_path / "m.json")[0].audio == tmp_path / "x.wav"
+
+
+@pytest.mark.parametrize("row, message", [
+    ({"audio": "../x.wav", "text": "x.txt"}, "outside"),
+    ({"audio": "/etc/passwd", "text": "x.txt"}, "outside"),
+    ({"audio": "x.wav", "text": "x.txt", "name": "../up"}, "cannot be a file name"),
+    ({"audio": "x.wav"}, "needs both"),
+])
+def test_manifest_entries_that_escape_or_lack_fields_are_refused(tmp_path, row, message):
+    (tmp_path / "m.json").write_text(json.dumps([row]))
+    with pytest.raises(S2AGInputError, match=message):
+        batch.pairs_from_manifest(tmp_path / "m.json")
+
+
+def test_symlink_out_of_the_manifest_folder_is_refused(tmp_path):
+    inner = tmp_path / "inner"
+    inner.mkdir()
+    _touch(tmp_path, "secret.wav")
+    (inner / "link.wav").symlink_to(tmp_path / "secret.wav")
+    (inner / "m.csv").write_text("audio,text\nlink.wav,t.txt\n")
+    with pytest.raises(S2AGInputError, match="outside"):
+        batch.pairs_from_manifest(inner / "m.csv")
+
+
+def test_output_plan_refuses_existing_files_unless_overwrite(tmp_path):
+    pairs = [batch.Pair("a", tmp_path / "a.wav", tmp_path / "a.txt")]
+    (tmp_path / "a.bvh").write_text("mine")
+    with pytest.raises(S2AGInputError, match="already holds a.bvh: pass --overwrite"):
+        batch.plan_outputs(pairs, tmp_path, ["blend", "bvh"], overwrite=False)
+    plan = batch.plan_outputs(pairs, tmp_path, ["blend", "bvh", "rig_bvh", "mp4"], True)
+    assert [p.name for p in plan["a"].values()] == ["a.blend", "a.bvh", "a.rig.bvh", "a.mp4"]
+    assert batch.partial_path(plan["a"]["rig_bvh"]).name == ".a.rig.partial.bvh"
+
+
+def test_output_folder_must_exist_and_take_a_file(tmp_path):
+    with pytest.raises(S2AGInputError, match="does not exist"):
+        batch.check_output_folder(tmp_path / "nope")
+    with pytest.raises(S2AGInputError, match="not writable"):
+        batch.check_output_folder("/sys")
+    assert batch.check_output_folder(tmp_path) == tmp_path.resolve()
+    assert list(tmp_path.iterdir()) == []   # the write probe leaves nothing

@@ -1,0 +1,255 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The command line end to end, as a pipeline runs it: the built zip installed with Blender's
+installer, then `python -m s2ag_blender ...` from the installed folder, in fresh processes.
+
+Checked: the MP4 (duration within one frame of the speech, an AAC audio stream, frames that
+change where the arms move), the .blend (keyed rig, sound strip), the 10-joint BVH and the
+rig's BVH read back by Blender's own importer, side-by-side previews, a batch with a broken
+pair, and every bad input the issue names (exit 2, nothing written).
+"""
+
+import csv
+import shutil
+import subprocess
+import sys
+import wave
+
+import numpy as np
+import pytest
+from addon_support import build_zip, run_driver
+from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli
+
+from model_runtime import bvh, skeleton
+
+LJ = "speech/ljspeech"
+OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--blend", "--rig",
+           "--out", "--outputs", "--overwrite", "--resolution", "--side-by-side", "--fps",
+           "--style", "--samples", "--sample", "--seed", "--variation", "--expressiveness",
+           "--mirror", "--seed-bvh", "--seed-bvh-frame", "--weights", "--engine", "--verbose")
+
+
+def _wav_seconds(path) -> float:
+    with wave.open(str(path)) as w:
+        return w.getnframes() / w.getframerate()
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    profile = tmp_path_factory.mktemp("profile")
+    installed = install(build_zip(tmp_path_factory.mktemp("dist")), profile)
+    return installed, profile
+
+
+@pytest.fixture(scope="module")
+def single(env, data_dir, tmp_path_factory):
+    """One pair, every output, 30 fps, 4 takes."""
+    installed, profile = env
+    out = tmp_path_factory.mktemp("single")
+    audio = data_dir / LJ / "LJ001-0004.wav"
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", out, "--outputs", "blend,bvh,rig_bvh,mp4", "--fps", "30",
+                   "--samples", "4", "--engine", "numpy")
+    return proc, out, audio
+
+
+@pytest.fixture(scope="module")
+def read_back(single, tmp_path_factory):
+    proc, out, _ = single
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result, _ = run_driver(HERE / "cli_check_driver.py", out / "LJ001-0004.blend",
+                           tmp_path_factory.mktemp("check"), out / "LJ001-0004.bvh",
+                           out / "LJ001-0004.rig.bvh")
+    return result
+
+
+def test_help_documents_every_option(env):
+    installed, profile = env
+    proc = run_cli(installed, profile, "--help")
+    assert proc.returncode == 0, proc.stderr
+    missing = [o for o in OPTIONS if o not in proc.stdout]
+    assert not missing, missing
+    assert "Exit status" in proc.stdout
+
+
+def test_one_pair_writes_every_output_and_a_summary(single):
+    proc, out, _ = single
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["LJ001-0004.blend", "LJ001-0004.bvh", "LJ001-0004.mp4",
+                     "LJ001-0004.rig.bvh"], names   # no partial files left behind
+    assert "1 of 1 done, 0 failed" in proc.stdout
+    assert str(out / "LJ001-0004.mp4") in proc.stdout
+    assert "[1/1] LJ001-0004 [" in proc.stderr and "rendering" in proc.stderr  # progress bar
+
+
+def test_mp4_lasts_as_long_as_the_speech_and_carries_it(single):
+    _, out, audio = single
+    info = probe(out / "LJ001-0004.mp4")
+    video, sound = info["video"], info["audio"]
+    assert (video["codec_name"], video["width"], video["height"]) == ("h264", "480", "270")
+    assert video["r_frame_rate"] == "30/1"
+    assert sound["codec_name"] == "aac"
+    seconds = _wav_seconds(audio)
+    assert abs(float(video["duration"]) - seconds) <= 1 / 30 + 1e-6, (video, seconds)
+    assert abs(float(sound["duration"]) - seconds) <= 1 / 30 + 1e-6, (sound, seconds)
+
+
+def test_mp4_frames_change_where_the_arms_move(single, read_back):
+    _, out, _ = single
+    frames = gray_frames(out / "LJ001-0004.mp4").astype(np.float64)
+    assert len(frames) == read_back["last"] - read_back["first"] + 1
+    change = np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2))
+    speed = np.array(read_back["arm_speed"])
+    assert change.max() > 0.5, "the video does not move"
+    r = np.corrcoef(change, speed)[0, 1]
+    assert r > 0.6, f"image change does not follow the arm motion (r = {r:.2f})"
+    still = speed < np.percentile(speed, 10)
+    assert change[still].mean() < change[speed > np.percentile(speed, 90)].mean() / 3
+
+
+def test_blend_holds_the_keyed_rig_and_the_speech(single, read_back):
+    _, _, audio = single
+    assert read_back["n_actions"] == 4
+    assert "LJ001-0004" in read_back["action"] and read_back["action"].endswith(" take 0")
+    assert read_back["rate"] == 30
+    assert read_back["sound_strips"] == [str(audio.resolve())]
+    expected_last = read_back["first"] + round(_wav_seconds(audio) * 30) - 1
+    assert read_back["last"] == expected_last
+
+
+def test_ten_joint_bvh_reads_back_through_blenders_importer(single, read_back):
+    _, out, _ = single
+    parsed = bvh.read_bvh(out / "LJ001-0004.bvh")
+    assert parsed.frame_time == pytest.approx(1 / 15, abs=1e-6)
+    pos, _ = bvh.bvh_forward_kinematics(parsed)
+    index = {n: i for i, n in enumerate(parsed.names)}
+    # Our reader's joints: heads of the 9 BVH joints, and the 3 End Sites.
+    ours = np.zeros((len(pos), 10, 3))
+    for k, (a, _) in enumerate(skeleton.BONES):
+        ours[:, a] = pos[:, index[bvh.TEN_JOINT_NAMES[k]]]
+    tails = bvh.bone_tails(parsed, pos, bvh.bvh_forward_kinematics(parsed)[1])
+    for joint, name in ((3, "Head"), (6, "LeftForeArm"), (9, "RightForeArm")):
+        ours[:, joint] = tails[:, index[name]]
+    # BVH (Y up, facing +Z, cm) -> Blender as its importer maps it (-Z forward, Y up), metres.
+    expected = np.stack([ours[..., 0], -ours[..., 2], ours[..., 1]], -1) / 100.0
+    imported = np.array(read_back["ten_joints"])
+    assert imported.shape == expected.shape
+    assert np.abs(imported - expected).max() < 1e-4
+    # The same motion as the keyed rig: bone directions at the shared instants (2 scene
+    # frames per BVH frame at 30 fps); the mannequin stands in Blender's own convention.
+    rig = np.array(read_back["rig_dirs"])[::2]
+    n = min(len(rig), len(imported))
+    d = np.stack([imported[:n, b] - imported[:n, a] for a, b in skeleton.BONES], 1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    order = [read_back["slots"].index(s) for s in
+             ("spine", "neck", "head", "clavicle.L", "upper_arm.L", "forearm.L",
+              "clavicle.R", "upper_arm.R", "forearm.R")]
+    cos = np.clip(np.sum(d * rig[:n][:, order], -1), -1, 1)
+    assert np.degrees(np.arccos(cos)).max() < 2.0
+
+
+def test_rig_bvh_reads_back_to_the_same_motion(read_back):
+    assert read_back["rig_bvh_bones"] == read_back["rig_bones"]
+    assert read_back["rig_bvh_frames_checked"] > 10
+    assert read_back["rig_bvh_max_gap"] < 1e-3   # metres: every joint, every checked frame
+
+
+def test_side_by_side_preview_shows_several_takes(env, data_dir, tmp_path):
+    installed, profile = env
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", tmp_path, "--outputs", "mp4", "--samples", "3",
+                   "--side-by-side", "3", "--resolution", "320x180", "--fps", "24",
+                   "--seed-bvh", HERE.parent / "tests" / "cli_support.py", "--engine", "numpy")
+    assert proc.returncode == 2 and "BVH" in proc.stderr   # a seed file that is not a BVH
+    assert list(tmp_path.iterdir()) == []
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", tmp_path, "--outputs", "mp4", "--samples", "3",
+                   "--side-by-side", "3", "--resolution", "320x180", "--fps", "24",
+                   "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    frames = gray_frames(tmp_path / "LJ001-0002.mp4", 192, 36).astype(np.float64)
+    moving = np.abs(np.diff(frames, axis=0)).mean(axis=0)   # (36, 192)
+    thirds = [moving[:, i * 64:(i + 1) * 64].mean() for i in range(3)]
+    assert min(thirds) > 0.1, thirds   # three figures, each moving
+    figure = (frames[0] != np.median(frames[0])).mean(axis=0)
+    assert all(figure[i * 64:(i + 1) * 64].max() > 0.1 for i in range(3)), "three figures"
+
+
+def test_batch_reports_the_broken_pair_and_finishes_the_others(env, data_dir, tmp_path):
+    installed, profile = env
+    pairs = tmp_path / "lines"
+    pairs.mkdir()
+    for stem in ("LJ001-0002", "LJ001-0008"):
+        for suffix in (".wav", ".txt"):
+            shutil.copy(data_dir / LJ / f"{stem}{suffix}", pairs / f"{stem}{suffix}")
+    (pairs / "broken.wav").write_bytes(b"RIFF\x10\x00\x00\x00WAVEjunk" + bytes(64))
+    (pairs / "broken.txt").write_text("this line has no usable sound")
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--input-folder", pairs, "--out", out, "--samples", "2",
+                   "--engine", "numpy")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend", "LJ001-0008.blend"]
+    assert "2 of 3 done, 1 failed" in proc.stdout
+    failed = [ln for ln in proc.stdout.splitlines() if "FAILED" in ln]
+    assert len(failed) == 1 and "broken" in failed[0] and "broken.wav" in failed[0], failed
+    print(failed[0])
+
+
+def _empty_blend(path, profile):
+    code = ("import bpy, sys; bpy.ops.wm.read_homefile(use_empty=True); "
+            "bpy.ops.mesh.primitive_cube_add(); "
+            "bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])")
+    subprocess.run([sys.executable, "-I", "-c", code, str(path)], check=True,
+                   env=profile_env(profile), capture_output=True, timeout=120)
+
+
+def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
+    installed, profile = env
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    text = audio.with_suffix(".txt")
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = out / "LJ001-0002.blend"
+    mine.write_bytes(b"the user's own file")
+    inside = tmp_path / "inside"
+    inside.mkdir()
+    with open(inside / "lines.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([["audio", "text"], [str(audio), "../escape.txt"]])
+    no_rig = tmp_path / "no_rig.blend"
+    _empty_blend(no_rig, profile)
+    cases = [
+        (["--out", tmp_path / "missing"], "does not exist"),
+        (["--out", "/sys"], "not writable"),
+        (["--out", out], "already holds LJ001-0002.blend"),
+        (["--out", out, "--no-such-option"], "unrecognized arguments: --no-such-option"),
+        (["--out", out, "--outputs", "blend,gif"], "--outputs"),
+        (["--out", out, "--blend", no_rig, "--outputs", "bvh"], "has no armature"),
+    ]
+    for extra, message in cases:
+        proc = run_cli(installed, profile, "--audio", audio, "--text", text, *extra)
+        assert proc.returncode == 2, (extra, proc.stdout, proc.stderr)
+        assert message in proc.stderr, (extra, proc.stderr)
+    proc = run_cli(installed, profile, "--manifest", inside / "lines.csv", "--out", out)
+    assert proc.returncode == 2 and "outside" in proc.stderr, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
+    assert mine.read_bytes() == b"the user's own file"   # never overwritten silently
+    # --overwrite replaces it, through a partial file.
+    proc = run_cli(installed, profile, "--audio", audio, "--text", text, "--out", out,
+                   "--overwrite", "--samples", "1", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert mine.read_bytes() != b"the user's own file" and mine.stat().st_size > 10_000
+    assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
+
+
+def test_demo_makes_the_blend_bvh_and_mp4(env, tmp_path):
+    """What `make demo` runs, on the embedded speech and the bundled weights."""
+    installed, profile = env
+    proc = run_cli(installed, profile, "--demo", "--out", tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["s2ag_demo.blend", "s2ag_demo.bvh", "s2ag_demo.mp4", "s2ag_demo.rig.bvh"]
+    for name in names:
+        assert str(tmp_path / name) in proc.stdout   # it says where they are
+    assert "audio" in probe(tmp_path / "s2ag_demo.mp4")
