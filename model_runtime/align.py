@@ -52,13 +52,12 @@ SEGMENT_PAD_S = 0.04
 
 
 def _mono(wav) -> np.ndarray:
-    wav = np.asarray(wav, dtype=np.float64)
+    wav = np.asarray(wav)
     if wav.ndim != 1:
         raise S2AGInputError(
             f"the speech must be one mono channel (1-D samples), got shape {wav.shape}"
         )
-    # A DC offset (cheap microphones) would raise the silence level.
-    return wav - wav.mean() if len(wav) else wav
+    return wav
 
 
 def frame_levels_db(wav: np.ndarray, sr: int) -> np.ndarray:
@@ -67,12 +66,21 @@ def frame_levels_db(wav: np.ndarray, sr: int) -> np.ndarray:
     if not sr > 0:
         raise S2AGInputError(f"the sample rate must be positive, got {sr}")
     win, hop = max(1, round(FRAME_S * sr)), max(1, round(HOP_S * sr))
+    # A DC offset (cheap microphones) would raise the silence level.
+    dc = float(wav.mean(dtype=np.float64)) if len(wav) else 0.0
     if len(wav) < win:
-        wav = np.pad(wav, (0, win - len(wav)))
-    # Window sums from one running sum: no (frames x window) array for long recordings.
-    energy = np.concatenate(([0.0], np.cumsum(wav * wav)))
+        wav = np.pad(wav, (0, win - len(wav)), constant_values=dc)
     first = np.arange(0, len(wav) - win + 1, hop)
-    power = np.maximum(energy[first + win] - energy[first], 0.0) / win
+    power = np.empty(len(first))
+    # Window sums from a running sum over blocks of frames: memory stays a few MB however
+    # long the recording (a whole-signal float64 cumsum is 230 MB for 30 minutes).
+    block = 8192
+    for i in range(0, len(first), block):
+        starts = first[i:i + block]
+        seg = wav[starts[0]:starts[-1] + win].astype(np.float64) - dc
+        energy = np.concatenate(([0.0], np.cumsum(seg * seg)))
+        local = starts - starts[0]
+        power[i:i + block] = np.maximum(energy[local + win] - energy[local], 0.0) / win
     return 10.0 * np.log10(power + 1e-12)
 
 

@@ -213,8 +213,9 @@ def _int24_to_float(raw: np.ndarray) -> np.ndarray:
 # Checks
 
 
-def as_mono_float(signal, what: str = "audio signal") -> np.ndarray:
-    """`signal` as a float64 1-D array, or S2AGInputError saying what is wrong with it."""
+def as_mono_float(signal, what: str = "audio signal", dtype=np.float64) -> np.ndarray:
+    """`signal` as a 1-D float array (float64, or its own float type with dtype=None), or
+    S2AGInputError saying what is wrong with it."""
     if not isinstance(signal, np.ndarray):
         try:
             signal = np.asarray(signal)
@@ -230,14 +231,14 @@ def as_mono_float(signal, what: str = "audio signal") -> np.ndarray:
     if signal.ndim != 1:
         hint = "; mix channels down with model_runtime.audio.to_mono" if signal.ndim == 2 else ""
         raise S2AGInputError(f"{what} must be 1-D (mono), got shape {signal.shape}{hint}")
-    return signal.astype(np.float64, copy=False)
+    return signal if dtype is None else signal.astype(dtype, copy=False)
 
 
 def validate_speech(signal: np.ndarray, sr: int, *,
                     max_clipped_fraction: float = MAX_CLIPPED_FRACTION) -> None:
     """Raise S2AGInputError unless `signal` (1-D float, rate `sr`) is usable speech."""
     _check_rate(sr)
-    x = as_mono_float(signal)
+    x = as_mono_float(signal, dtype=None)   # checked in place: no float64 copy of long speech
     if x.size == 0:
         raise S2AGInputError("the audio is empty (0 samples); choose a file that contains speech")
     _check_finite(x)
@@ -264,11 +265,12 @@ def clipped_fraction(signal: np.ndarray) -> float:
     isolated samples at 1.0) at ~0, and measuring against the signal's own peak also catches
     audio that was clipped and then turned down.
     """
-    x = as_mono_float(signal)
-    peak = np.abs(x).max(initial=0.0)
+    x = as_mono_float(signal, dtype=None)
+    peak = float(np.abs(x).max(initial=0.0))
     if peak == 0.0:
         return 0.0
-    at_ceiling = np.where(x >= CLIP_LEVEL * peak, 1, np.where(x <= -CLIP_LEVEL * peak, -1, 0))
+    # int8 flags: long speech must not cost 8 bytes per sample here (30 min = 29 M samples).
+    at_ceiling = (x >= CLIP_LEVEL * peak).view(np.int8) - (x <= -CLIP_LEVEL * peak).view(np.int8)
     changes = np.flatnonzero(np.diff(at_ceiling)) + 1
     starts = np.concatenate(([0], changes))
     lengths = np.diff(np.concatenate((starts, [x.size])))
@@ -296,9 +298,9 @@ def _check_finite(x: np.ndarray) -> None:
 
 
 def _check_level(x: np.ndarray) -> None:
-    centred = x - x.mean()  # a constant DC offset is silence too
+    centred = x - float(x.mean(dtype=np.float64))  # a constant DC offset is silence too
     peak = float(np.abs(centred).max())
-    rms = float(np.sqrt(np.mean(centred * centred)))
+    rms = float(np.sqrt(np.mean(np.square(centred), dtype=np.float64)))
     if peak < SILENT_PEAK or rms < SILENT_RMS:
         raise S2AGInputError(
             f"the audio is silent (peak {_dbfs(peak)}, RMS {_dbfs(rms)}); check that the "
@@ -326,11 +328,10 @@ def to_16k(signal: np.ndarray, sr: int) -> np.ndarray:
     has ceil(n * 16000 / sr) samples and output sample m sits at input time m * sr / 16000.
     """
     _check_positive_rate(sr)
-    x = as_mono_float(signal)
     up, down = resampling_ratio(sr)
-    if up == down:
-        return x.astype(np.float32)
-    return _resample_polyphase(x, up, down).astype(np.float32)
+    if up == down:  # a float32 copy, without a float64 one on the way (long speech)
+        return as_mono_float(signal, dtype=None).astype(np.float32)
+    return _resample_polyphase(as_mono_float(signal), up, down).astype(np.float32)
 
 
 def resampling_ratio(sr: int, target: int = TARGET_RATE) -> tuple[int, int]:

@@ -39,7 +39,7 @@ class Request:
 def load_speech(speech, sample_rate: int = 16000) -> np.ndarray:
     if isinstance(speech, (str, Path)):
         return audio.load_speech(speech)[0]
-    signal = audio.as_mono_float(speech)
+    signal = audio.as_mono_float(speech, dtype=None)
     audio.validate_speech(signal, sample_rate)
     return audio.to_16k(signal, sample_rate)
 

@@ -407,8 +407,10 @@ def main(argv=None) -> int:
             bar.done(f"FAILED: {type(exc).__name__}: {exc}")
             failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
             continue
+        rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
+                    if "render_fps" in info else "")
         bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes, "
-                 f"{info['frames']} frames at {info['fps']:g} fps")
+                 f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
         results.append((pair.name, info))
     total = time.perf_counter() - t0
     print(f"{PROG}: {len(results)} of {len(opts.pairs)} done, {len(failed)} failed, "

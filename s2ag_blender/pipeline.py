@@ -205,14 +205,15 @@ def write(context, job: Job, motion: Motion) -> list:
     snapshot = _Snapshot(obj, settings)
     written = []
     rate = job.fps[0] / job.fps[1]
-    # Solved at the scene's own frames: interpolating child-bone quaternions between 15 fps
-    # keys drifts from the generated directions on fast swings; directions resample cleanly.
-    turns = retarget.retarget_ted(job.probed, job.mapping, directions.reshape(
-        directions.shape[:2] + (27,)), None, job.frame, MODEL_FPS, rate)
-    quats = retarget.compose_on_current(job.base_quats, turns)
     try:
         for i, name in enumerate(job.take_names):
-            take = {bone: q[i] for bone, q in quats.items()}
+            # Solved at the scene's own frames: interpolating child-bone quaternions between
+            # 15 fps keys drifts from the generated directions on fast swings; directions
+            # resample cleanly. One take at a time keeps long speech's working memory small.
+            turns = retarget.retarget_ted(job.probed, job.mapping,
+                                          directions[i].reshape(-1, 27), None, job.frame,
+                                          MODEL_FPS, rate)
+            take = retarget.compose_on_current(job.base_quats, turns)
             written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
                                                 src_fps=rate, nla=job.nla, constants=switches))
         takes.record_batch(settings, obj, written)
