@@ -99,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     mdl = ap.add_argument_group("model")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
                      "checkpoint; default: the bundled weights)")
-    mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"))
+    mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"),
+                     help="auto: torch when importable, else numpy (default auto)")
     ap.add_argument("--verbose", action="store_true", help="show Blender's own render log")
     return ap
 

@@ -253,3 +253,30 @@ def test_demo_makes_the_blend_bvh_and_mp4(env, tmp_path):
     for name in names:
         assert str(tmp_path / name) in proc.stdout   # it says where they are
     assert "audio" in probe(tmp_path / "s2ag_demo.mp4")
+
+
+def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
+    """--seed-bvh: two different starting poses give motion that starts near each of them."""
+    installed, profile = env
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    mean = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
+    raised = mean.copy()
+    raised[4] = [-0.3, -0.9, 0.3]    # left upper arm up (TED: y down)
+    raised[5] = [-0.1, -0.95, 0.2]
+    starts = {}
+    for name, pose in (("mean", mean), ("raised", raised)):
+        pose = pose / np.linalg.norm(pose, axis=-1, keepdims=True)
+        seed = tmp_path / f"{name}.bvh"
+        seed.write_text(bvh.ten_joint_bvh_text(np.repeat(pose.reshape(1, 27), 3, 0), 15))
+        out = tmp_path / name
+        out.mkdir()
+        proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                       "--out", out, "--outputs", "bvh", "--samples", "1", "--engine", "numpy",
+                       "--seed-bvh", seed, "--seed-bvh-frame", "2")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        first = bvh.seed_pose_from_bvh(out / "LJ001-0002.bvh", 0).reshape(9, 3)
+        starts[name] = (pose, first)
+    for name, (pose, first) in starts.items():
+        other = starts["raised" if name == "mean" else "mean"][0]
+        own = np.sum(first[4] * pose[4])
+        assert own > np.sum(first[4] * other[4]), name   # nearer its own seed's upper arm
