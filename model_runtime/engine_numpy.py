@@ -285,19 +285,77 @@ class AffectiveEncoder:
         self.bn4 = BatchNorm(t, f"{prefix}.batch_norm4")
         self.parts = np.array(BODY_PARTS).reshape(-1)
 
+    # The encoder as five blocks, each with the time axis at 2 and a temporal radius (how many
+    # frames on either side one output frame reads): convolutions, BatchNorm and graph mixing.
+    def _block1(self, x):                                          # (B, 3, T, 9) -> (B, C, T, 9)
+        return self.st_gcn1(x)
+
+    def _block2(self, x):                                          # -> (B, 3C, T, 3 parts)
+        b, c, steps, _ = x.shape
+        x = self.bn1(x.transpose(0, 1, 3, 2).reshape(b, c * 9, steps))  # channel c*9 + bone
+        x = x.reshape(b, c, 9, steps)[:, :, self.parts]                 # bones in part order
+        return x.reshape(b, c, 3, 3, steps).transpose(0, 1, 3, 4, 2).reshape(b, 3 * c, steps, 3)
+
+    def _block3(self, x):
+        return self.st_gcn2(x)                                     # (B, C, T, 3 parts)
+
+    def _block4(self, x):
+        b, c, steps, _ = x.shape
+        x = self.bn2(x.transpose(0, 1, 3, 2).reshape(b, 3 * c, steps))
+        return leaky_relu(self.bn3(self.conv3(x)), 0.01)
+
+    def _block5(self, x):
+        return leaky_relu(self.bn4(self.conv4(x)), 0.01)           # (B, 8, T)
+
+    def _blocks(self):
+        def radius(st):
+            return st.gcn.padding + st.kt // 2
+        return ((self._block1, radius(self.st_gcn1)), (self._block2, 0),
+                (self._block3, radius(self.st_gcn2)), (self._block4, self.conv3.padding),
+                (self._block5, self.conv4.padding))
+
     def __call__(self, dir_vec: np.ndarray) -> np.ndarray:  # (B, T, 27) -> (B, T, 8)
         b, steps, _ = dir_vec.shape
         x = dir_vec.reshape(b, steps, 9, 3).transpose(0, 3, 1, 2)
-        x = self.st_gcn1(x)                                        # (B, C, T, 9)
-        c = x.shape[1]
-        x = self.bn1(x.transpose(0, 1, 3, 2).reshape(b, c * 9, steps))  # channel c*9 + bone
-        x = x.reshape(b, c, 9, steps)[:, :, self.parts]                 # bones in part order
-        x = x.reshape(b, c, 3, 3, steps).transpose(0, 1, 3, 4, 2).reshape(b, 3 * c, steps, 3)
-        x = self.st_gcn2(x)                                        # (B, C, T, 3 parts)
-        x = self.bn2(x.transpose(0, 1, 3, 2).reshape(b, 3 * c, steps))
-        x = leaky_relu(self.bn3(self.conv3(x)), 0.01)
-        x = leaky_relu(self.bn4(self.conv4(x)), 0.01)
-        return x.transpose(0, 2, 1)
+        blocks = self._blocks()
+        moving = np.flatnonzero(np.any(dir_vec != 0, axis=(0, 2)))
+        reach = (moving[-1] if len(moving) else -1) + sum(r for _, r in blocks)
+        if reach >= steps - 1 or not self._symmetric():
+            for block, _ in blocks:
+                x = block(x)
+            return x.transpose(0, 2, 1)
+        return self._from_seed(x, moving[-1] if len(moving) else -1, blocks).transpose(0, 2, 1)
+
+    def _symmetric(self) -> bool:
+        convs = (self.st_gcn1.gcn, self.st_gcn2.gcn, self.conv3, self.conv4)
+        return all(c.k == 2 * c.padding + 1 and c.dilation == 1 and c.stride == 1
+                   for c in convs) and self.st_gcn1.kt % 2 == 1 and self.st_gcn2.kt % 2 == 1
+
+    def _from_seed(self, x, last: int, blocks):
+        """The decoder's input is a few seed frames followed by zeros. An output frame reads
+        only `radius` frames either side per block, so frames beyond the seed's reach are the
+        same as for an all-zero input: those come from a cached zero run, and each block runs
+        only on the frames the seed reaches plus its radius. Same numbers, ~40 % less work."""
+        b, _, steps, _ = x.shape
+        zero = self._zero_run(steps, x.shape[1], x.shape[3], blocks)
+        cone = last
+        for (block, r), cached in zip(blocks, zero):
+            cone += r
+            part = block(x[:, :, :min(steps, cone + r + 1)])[:, :, :cone + 1]
+            x = np.repeat(cached, b, axis=0)
+            x[:, :, :cone + 1] = part
+        return x
+
+    def _zero_run(self, steps: int, channels: int, nodes: int, blocks) -> list:
+        key = (steps, channels, nodes)
+        cache = self.__dict__.setdefault("_zero_cache", {})
+        if key not in cache:
+            x, outs = np.zeros((1, channels, steps, nodes), F32), []
+            for block, _ in blocks:
+                x = block(x)
+                outs.append(x)
+            cache[key] = outs
+        return cache[key]
 
 
 # ------------------------------------------------------------------------- networks

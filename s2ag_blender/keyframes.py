@@ -271,13 +271,17 @@ def _fcurve_maker(action, obj):
     return lambda path, i, group: action.fcurves.new(path, index=i, action_group=group)
 
 
-def _key_settings() -> tuple[int, int | None]:
-    """Enum values for foreach_set: BEZIER, and AUTO_CLAMPED handles unless that is already
-    what new keys get (the user preference), which saves two bulk writes per F-Curve."""
+def _key_settings() -> tuple[int | None, int | None]:
+    """Enum values for foreach_set: BEZIER interpolation and AUTO_CLAMPED handles, each None
+    when it is already what new keys get (the user preferences): that saves bulk writes."""
+    edit = bpy.context.preferences.edit
+    interpolation = None
+    if edit.keyframe_new_interpolation_type != "BEZIER":
+        interpolation = _enum_value(bpy.types.Keyframe, "interpolation", "BEZIER")
     handles = None
-    if bpy.context.preferences.edit.keyframe_new_handle_type != "AUTO_CLAMPED":
+    if edit.keyframe_new_handle_type != "AUTO_CLAMPED":
         handles = _enum_value(bpy.types.Keyframe, "handle_left_type", "AUTO_CLAMPED")
-    return _enum_value(bpy.types.Keyframe, "interpolation", "BEZIER"), handles
+    return interpolation, handles
 
 
 def _write_keys(fcurve, frames: np.ndarray, values: np.ndarray, settings) -> None:
@@ -288,7 +292,8 @@ def _write_keys(fcurve, frames: np.ndarray, values: np.ndarray, settings) -> Non
     co[0::2], co[1::2] = frames, values
     points.foreach_set("co", co)
     interpolation, handles = settings
-    points.foreach_set("interpolation", np.full(n, interpolation, np.int32))
+    if interpolation is not None:
+        points.foreach_set("interpolation", np.full(n, interpolation, np.int32))
     if handles is not None:
         types = np.full(n, handles, np.int32)
         points.foreach_set("handle_left_type", types)

@@ -22,6 +22,9 @@ from ..model_runtime.synthesis import Motion, Style
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
 
 
+RETARGET_FRAMES = 20_000   # scene frames of all takes solved in one vectorised pass
+
+
 @dataclass
 class Job:
     request: Request
@@ -205,17 +208,25 @@ def write(context, job: Job, motion: Motion) -> list:
     snapshot = _Snapshot(obj, settings)
     written = []
     rate = job.fps[0] / job.fps[1]
+    # Takes are solved in groups: one vectorised pass for short speech, bounded working
+    # memory for long speech.
+    scene_frames = len(directions[0]) * rate / MODEL_FPS
+    group = max(1, int(RETARGET_FRAMES // max(scene_frames, 1.0)))
     try:
-        for i, name in enumerate(job.take_names):
+        for first in range(0, len(job.take_names), group):
             # Solved at the scene's own frames: interpolating child-bone quaternions between
             # 15 fps keys drifts from the generated directions on fast swings; directions
-            # resample cleanly. One take at a time keeps long speech's working memory small.
+            # resample cleanly.
+            part = directions[first:first + group]
             turns = retarget.retarget_ted(job.probed, job.mapping,
-                                          directions[i].reshape(-1, 27), None, job.frame,
-                                          MODEL_FPS, rate)
-            take = retarget.compose_on_current(job.base_quats, turns)
-            written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
-                                                src_fps=rate, nla=job.nla, constants=switches))
+                                          part.reshape(part.shape[:2] + (27,)), None,
+                                          job.frame, MODEL_FPS, rate)
+            quats = retarget.compose_on_current(job.base_quats, turns)
+            for i, name in enumerate(job.take_names[first:first + group]):
+                take = {bone: q[i] for bone, q in quats.items()}
+                written.append(keyframes.write_take(obj, name, take, job.frame_start,
+                                                    *job.fps, src_fps=rate, nla=job.nla,
+                                                    constants=switches))
         takes.record_batch(settings, obj, written)
         if job.detected_mapping:
             rig.fill_settings(settings, job.detected_mapping)
