@@ -143,16 +143,28 @@ class GRU:
         p = proj.reshape(b, steps, 2, 3 * hid)
         p = np.stack([p[:, :, 0], p[:, ::-1, 1]], axis=2)          # backward in its own order
         p = np.ascontiguousarray(p.transpose(1, 2, 0, 3))          # (T, 2, B, 3H)
-        h = np.zeros((2, b, hid), F32)
-        out = np.empty((steps, 2, b, hid), F32)
+        out = np.empty((steps + 1, 2, b, hid), F32)              # row 0: the zero state
+        out[0] = 0.0
+        gh = np.empty((2, b, 3 * hid), F32)
+        rz1 = np.empty((2, b, 2 * hid), F32)
+        n = np.empty((2, b, hid), F32)
+        # In place, into preallocated buffers: at these sizes numpy's per-call overhead is a
+        # third of a step, and allocation is most of that.
         for s in range(steps):
-            g = p[s]
-            gh = np.matmul(h, w_hh_t)
-            rz1 = np.tanh(g[..., :2 * hid] + gh[..., :2 * hid])
+            g, h, new = p[s], out[s], out[s + 1]
+            np.matmul(h, w_hh_t, out=gh)
+            np.add(g[..., :2 * hid], gh[..., :2 * hid], out=rz1)
+            np.tanh(rz1, out=rz1)
             rz1 += 1.0                                   # 2 * sigmoid for r and z
-            n = np.tanh(g[..., 2 * hid:] + rz1[..., :hid] * (gh[..., 2 * hid:] + b_hn_half))
-            h = n + (h - n) * rz1[..., hid:] * F32(0.5)   # (1 - z) n + z h
-            out[s] = h
+            np.add(gh[..., 2 * hid:], b_hn_half, out=n)
+            n *= rz1[..., :hid]
+            n += g[..., 2 * hid:]
+            np.tanh(n, out=n)
+            np.subtract(h, n, out=new)                   # (1 - z) n + z h = n + (h - n) z
+            new *= rz1[..., hid:]
+            new *= F32(0.5)
+            new += n
+        out = out[1:]
         fwd = out[:, 0].transpose(1, 0, 2)
         bwd = out[::-1, 1].transpose(1, 0, 2)
         return np.concatenate([fwd, bwd], axis=2)
