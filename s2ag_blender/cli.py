@@ -26,7 +26,7 @@ from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import ASSETS_DIR
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
-from . import mannequin, pipeline, preview, rig
+from . import mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
@@ -186,6 +186,13 @@ def check_options(args) -> Options:
         raise UsageError(f"--blend {args.blend} is not a .blend file")
     if args.seed_bvh is not None:
         bvh.seed_pose_from_bvh(args.seed_bvh, args.seed_bvh_frame)  # fails now, not per pair
+    # The weights load (and the style is found in them) before any pair runs.
+    try:
+        _key, bundle = weights_cache.bundle_for(weights_cache.weights_file(
+            str(args.weights.resolve()) if args.weights else ""))
+    except S2AGInputError as exc:
+        raise UsageError(f"--weights: {exc}" if args.weights else str(exc)) from None
+    _style_value(bundle, args.style)
     plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite)
     if args.blend is not None:
         source = args.blend.resolve()
@@ -365,7 +372,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
         for p in partials.values():
             p.unlink(missing_ok=True)
         raise
-    info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
+    style = job.take_names[0].split(" style ", 1)[1].rsplit(" take ", 1)[0]
+    info = {"frames": last - first + 1, "fps": rate, "takes": len(written), "style": style,
             "outputs": {k: str(p) for k, p in finals.items()}}
     if "mp4" in partials:
         info["render_fps"] = (last - first + 1) / render_s
@@ -410,7 +418,8 @@ def main(argv=None) -> int:
             continue
         rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
                     if "render_fps" in info else "")
-        bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes, "
+        bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of style "
+                 f"{info['style']}, "
                  f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
         results.append((pair.name, info))
     total = time.perf_counter() - t0

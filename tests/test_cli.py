@@ -20,6 +20,8 @@ from addon_support import build_zip, run_driver
 from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli
 
 from model_runtime import bvh, skeleton
+from model_runtime.generate import DEFAULT_WEIGHTS
+from model_runtime.weights import load_bundle
 
 LJ = "speech/ljspeech"
 OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--blend", "--rig",
@@ -225,6 +227,8 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         (["--out", out], "already holds LJ001-0002.blend"),
         (["--out", out, "--no-such-option"], "unrecognized arguments: --no-such-option"),
         (["--out", out, "--outputs", "blend,gif"], "--outputs"),
+        (["--out", out, "--style", "nobody"], "the weights have no style 'nobody'"),
+        (["--out", out, "--weights", no_rig], "--weights: cannot import"),
         (["--out", out, "--blend", no_rig, "--outputs", "bvh"], "has no armature"),
     ]
     for extra, message in cases:
@@ -236,9 +240,11 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
     assert mine.read_bytes() == b"the user's own file"   # never overwritten silently
     # --overwrite replaces it, through a partial file.
+    style = load_bundle(DEFAULT_WEIGHTS).speakers[1]
     proc = run_cli(installed, profile, "--audio", audio, "--text", text, "--out", out,
-                   "--overwrite", "--samples", "1", "--engine", "numpy")
+                   "--overwrite", "--samples", "1", "--engine", "numpy", "--style", style)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"1 takes of style {style}" in proc.stderr
     assert mine.read_bytes() != b"the user's own file" and mine.stat().st_size > 10_000
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
 
