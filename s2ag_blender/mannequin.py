@@ -44,7 +44,7 @@ def _side(sign: int, suffix: str) -> dict:
 BONES = {**_CENTRE, **_side(+1, ".L"), **_side(-1, ".R")}
 
 
-def _box(head: Vector, tail: Vector, half: tuple) -> list:
+def box_corners(head: Vector, tail: Vector, half: tuple) -> list:
     """The 8 corners of a box around the bone, in the bone's own frame."""
     axis = (tail - head).normalized()
     ref = Vector((0, 1, 0)) if abs(axis.y) < 0.9 else Vector((1, 0, 0))
@@ -55,8 +55,8 @@ def _box(head: Vector, tail: Vector, half: tuple) -> list:
             for end in (head, tail) for su in (-1, 1) for sv in (-1, 1)]
 
 
-# Quads of a box whose corners are ordered as in _box (head ring 0-3, tail ring 4-7).
-_BOX_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
+# Quads of a box whose corners are ordered as in box_corners (head ring 0-3, tail ring 4-7).
+BOX_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
               (1, 5, 7, 3))
 
 
@@ -75,8 +75,8 @@ def _build_body(collection, arm_obj):
     verts, faces, groups = [], [], []
     for name, (head, tail, _, _, half) in BONES.items():
         first = len(verts)
-        verts.extend(_box(Vector(head), Vector(tail), half))
-        faces.extend(tuple(first + i for i in face) for face in _BOX_FACES)
+        verts.extend(box_corners(Vector(head), Vector(tail), half))
+        faces.extend(tuple(first + i for i in face) for face in BOX_FACES)
         groups.append((name, range(first, first + 8)))
     mesh = bpy.data.meshes.new(f"{NAME} Body")
     mesh.from_pydata([tuple(v) for v in verts], [], faces)

@@ -13,7 +13,7 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..model_runtime import retarget
-from . import keyframes
+from . import keyframes, mannequin
 
 CAMERA_NAME = "S2AG Preview Camera"
 MARGIN = 1.12          # room around the motion's extent
@@ -53,6 +53,39 @@ def _points(objs, bones_of, frames) -> np.ndarray:
     return np.array(pts)
 
 
+def _deformed_meshes(obj) -> list:
+    """The meshes the rig moves: children, and meshes whose Armature modifier uses it."""
+    return [o for o in bpy.data.objects if o.type == 'MESH' and (
+        o.parent == obj or any(m.type == 'ARMATURE' and m.object == obj for m in o.modifiers))]
+
+
+def _stick_figure(obj, collection):
+    """A box around each deforming bone, for a rig without a mesh of its own: Workbench
+    renders meshes only, and a preview of nothing helps nobody. Preview scene only."""
+    bones = [b for b in obj.data.bones if b.use_deform] or list(obj.data.bones)
+    verts, faces, groups = [], [], []
+    for bone in bones:
+        head, tail = Vector(bone.head_local), Vector(bone.tail_local)
+        if (tail - head).length < 1e-6:
+            continue
+        half = 0.18 * (tail - head).length
+        first = len(verts)
+        verts.extend(mannequin.box_corners(head, tail, (half, half)))
+        faces.extend(tuple(first + i for i in face) for face in mannequin.BOX_FACES)
+        groups.append((bone.name, range(first, first + 8)))
+    mesh = bpy.data.meshes.new(f"{obj.name} S2AG preview body")
+    mesh.from_pydata([tuple(v) for v in verts], [], faces)
+    mesh.validate()
+    body = bpy.data.objects.new(mesh.name, mesh)
+    collection.objects.link(body)
+    for name, indices in groups:
+        body.vertex_groups.new(name=name).add(list(indices), 1.0, 'REPLACE')
+    body.parent = obj           # mesh space = armature space: the boxes sit on the rest bones
+    body.color = (0.95, 0.6, 0.3, 1.0)     # Workbench shows object colours (see stage)
+    body.modifiers.new("Armature", 'ARMATURE').object = obj
+    return body
+
+
 def _duplicate(obj, action, offset: Vector, collection):
     """A copy of the rig and of the meshes it deforms, playing `action`, moved by `offset`."""
     twin = obj.copy()
@@ -60,12 +93,15 @@ def _duplicate(obj, action, offset: Vector, collection):
     collection.objects.link(twin)
     twin.matrix_world = Matrix.Translation(offset) @ obj.matrix_world
     keyframes.assign_take(twin, action)
-    for child in [c for c in bpy.data.objects if c.parent == obj]:
-        c2 = child.copy()
-        collection.objects.link(c2)
-        c2.parent = twin
-        c2.matrix_parent_inverse = child.matrix_parent_inverse.copy()
-        for mod in c2.modifiers:
+    for mesh in _deformed_meshes(obj):
+        copy = mesh.copy()
+        collection.objects.link(copy)
+        if mesh.parent == obj:
+            copy.parent = twin
+            copy.matrix_parent_inverse = mesh.matrix_parent_inverse.copy()
+        else:
+            copy.matrix_world = Matrix.Translation(offset) @ mesh.matrix_world
+        for mod in copy.modifiers:
             if mod.type == 'ARMATURE' and mod.object == obj:
                 mod.object = twin
     return twin
@@ -78,6 +114,8 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     first, last = frame_range
     frame = retarget.character_frame(keyframes.rig_rest_from_object(obj), mapping)
     left, back, up = (Vector(frame[:, i]) for i in range(3))
+    if not _deformed_meshes(obj):
+        _stick_figure(obj, scene.collection)
     rigs = [obj]
     if side_by_side > 1:
         keyframes.assign_take(obj, actions[0])
@@ -121,7 +159,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
         render.fps, render.fps_base = fps
     if scene.world is None:                # no world renders black: a neutral grey backdrop
         scene.world = bpy.data.worlds.new("S2AG Preview")
-        scene.world.color = (0.42, 0.45, 0.5)
+        scene.world.color = (0.25, 0.27, 0.3)
     scene.display.render_aa = 'OFF'        # previews: speed over smooth edges
     scene.display.shading.light = 'STUDIO'
     scene.display.shading.color_type = 'OBJECT'

@@ -286,3 +286,27 @@ def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
         other = starts["raised" if name == "mean" else "mean"][0]
         own = np.sum(first[4] * pose[4])
         assert own > np.sum(first[4] * other[4]), name   # nearer its own seed's upper arm
+
+
+def test_a_users_rig_without_a_mesh_is_keyed_and_previewed(env, data_dir, tmp_path):
+    """--blend with a Mixamo-style rig (scaled, rotated, no mesh): keys on its bones and a
+    preview that shows it (a stand-in body is built for the video only)."""
+    installed, profile = env
+    rig_blend = tmp_path / "mixamo_rig.blend"
+    (tmp_path / "make").mkdir()
+    run_driver(HERE / "cli_rig_blend.py", rig_blend, tmp_path / "make")
+    before = rig_blend.read_bytes()
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--blend", rig_blend, "--audio", audio, "--text",
+                   audio.with_suffix(".txt"), "--out", out, "--outputs", "blend,mp4",
+                   "--samples", "2", "--fps", "24", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert rig_blend.read_bytes() == before            # the user's file is only read
+    frames = gray_frames(out / "LJ001-0002.mp4").astype(np.float64)
+    background = np.median(frames[0])
+    figure = np.abs(frames - background) > 8
+    share = figure.mean(axis=(1, 2))
+    assert 0.02 < share.min() and share.max() < 0.6, share   # framed: visible, not cropped
+    assert np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2)).max() > 0.5   # and moving
