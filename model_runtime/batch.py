@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +64,12 @@ def pairs_from_folder(folder) -> list[Pair]:
             texts[p.name[: -len(".words.json")]] = p
     pairs = [Pair(p.stem, p, texts.get(p.stem, folder / f"{p.stem}.txt"))
              for p in files if p.suffix.lower() in AUDIO_SUFFIXES]
+    stems = [p.name for p in pairs]
+    twice = sorted({n for n in stems if stems.count(n) > 1})
+    if twice:
+        raise S2AGInputError(f"{folder} holds several audio files named {', '.join(twice)} "
+                             "(different extensions): their outputs would collide; rename them "
+                             "or list them in a --manifest with their own names")
     if not pairs:
         raise S2AGInputError(f"{folder} holds no audio files ({', '.join(AUDIO_SUFFIXES)})")
     return pairs
@@ -70,7 +77,7 @@ def pairs_from_folder(folder) -> list[Pair]:
 
 def _manifest_rows(path: Path) -> list[dict]:
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")   # Excel's "CSV UTF-8" starts with a BOM
     except (OSError, UnicodeDecodeError) as exc:
         raise S2AGInputError(f"cannot read the manifest {path} ({exc})") from None
     if path.suffix.lower() == ".json":
@@ -128,20 +135,37 @@ def check_output_folder(folder) -> Path:
     return folder.resolve()
 
 
-def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str],
-                 overwrite: bool) -> dict[str, dict[str, Path]]:
-    """name -> kind -> path; refuses existing files unless `overwrite`, names them all."""
-    plan, existing = {}, []
+def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: bool,
+                 inputs=()) -> dict[str, dict[str, Path]]:
+    """name -> kind -> path. Refuses, naming them all: existing files unless `overwrite`,
+    existing things that are not files, two outputs on one path (also case-blind, as on macOS
+    and Windows), and any output or partial file that is one of the `inputs`."""
+    plan, existing, not_files, seen = {}, [], [], {}
+    protected = {Path(p).resolve() for p in inputs if p is not None}
+    protected |= {Path(pair.audio).resolve() for pair in pairs}
+    protected |= {Path(pair.text).resolve() for pair in pairs}
     for pair in pairs:
         paths = {}
         for kind in kinds:
             p = out_dir / f"{pair.name}{OUTPUT_SUFFIXES[kind]}"
             _inside(p, out_dir, "output")
-            if p.exists() and not overwrite:
-                existing.append(p.name)
+            key = str(p).casefold()
+            if key in seen:
+                raise S2AGInputError(f"'{pair.name}' and '{seen[key]}' would both write "
+                                     f"{p.name}: give the pairs names that differ")
+            seen[key] = pair.name
+            for candidate in (p, partial_path(p)):
+                if candidate.resolve() in protected:
+                    raise S2AGInputError(f"the output {candidate} is one of the inputs: write "
+                                         "the outputs to another --out folder")
+            if p.exists() or p.is_symlink():
+                (existing if p.is_file() and not p.is_symlink() else not_files).append(p.name)
             paths[kind] = p
         plan[pair.name] = paths
-    if existing:
+    if not_files:
+        raise S2AGInputError(f"{out_dir} holds {', '.join(not_files[:5])} that are not plain "
+                             "files (folders or links): they are never replaced; move them away")
+    if existing and not overwrite:
         shown = ", ".join(existing[:5]) + (f" and {len(existing) - 5} more"
                                            if len(existing) > 5 else "")
         raise S2AGInputError(f"{out_dir} already holds {shown}: pass --overwrite to replace "
@@ -152,6 +176,32 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str],
 def partial_path(final: Path) -> Path:
     """Where an output is written before it is complete; renamed onto `final` at the end.
 
-    The suffix stays last so tools that pick a format by extension (Blender, FFmpeg) work.
+    Hidden, unique to this process (two runs into one folder never touch each other's), no
+    '#' (Blender puts frame numbers there), and the suffix stays last so tools that pick a
+    format by extension (Blender, FFmpeg) work.
     """
-    return final.with_name(f".{final.stem}.partial{final.suffix}")
+    stem = final.stem.replace("#", "_")
+    return final.with_name(f".{stem}.{os.getpid()}.partial{final.suffix}")
+
+
+def commit(partials: dict, finals: dict) -> None:
+    """Rename every partial onto its final path, all or nothing: files being replaced are
+    moved aside first and put back if any rename fails."""
+    moved, placed = [], []
+    try:
+        for final in finals.values():
+            if final.exists():
+                aside = final.with_name(f".{final.name}.{os.getpid()}.old")
+                os.replace(final, aside)
+                moved.append((aside, final))
+        for kind, final in finals.items():
+            os.replace(partials[kind], final)
+            placed.append(final)
+    except BaseException:
+        for final in placed:
+            final.unlink(missing_ok=True)
+        for aside, final in moved:
+            os.replace(aside, final)
+        raise
+    for aside, _ in moved:
+        aside.unlink(missing_ok=True)

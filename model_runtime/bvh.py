@@ -12,6 +12,7 @@ Rotation channels Z X Y: local rotation Rz @ Rx @ Ry, as most BVH tools write th
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,7 +43,13 @@ class Bvh:
 
 # --------------------------------------------------------------------------- reading
 
+_NAME_LINE = re.compile(r"^(\s*(?:ROOT|JOINT))\s+(.+?)\s*$", re.MULTILINE)
+
+
 def _tokens(text: str) -> list[str]:
+    # Joint names may hold spaces (3ds Max's "Bip01 L UpperArm"): joined with "_", as
+    # Blender's importer names them.
+    text = _NAME_LINE.sub(lambda m: m.group(1) + " " + "_".join(m.group(2).split()), text)
     return text.replace("{", " { ").replace("}", " } ").split()
 
 
@@ -165,13 +172,38 @@ def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(near_opposite, half_turn, rodrigues)
 
 
+def _continuous_rotations(rest: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(F, J, 3, 3) rotations taking each rest direction (J, 3) onto d (F, J, 3): frame 0 by
+    the shortest turn, every later frame by turning the previous frame's rotation the
+    shortest way onto the new direction. Always the shortest turn from rest would flip by
+    180 degrees where a bone passes the direction opposite its rest."""
+    out = np.empty(d.shape[:2] + (3, 3))
+    out[0] = _swing(rest, d[0])
+    for f in range(1, len(d)):
+        now = np.einsum("jab,jb->ja", out[f - 1], rest)       # where last frame put the bone
+        out[f] = _swing(now, d[f]) @ out[f - 1]
+    return out
+
+
 def _euler_zxy(r: np.ndarray) -> np.ndarray:
-    """Degrees (z, x, y) with r = Rz @ Rx @ Ry, unwrapped over the frame axis (-3)."""
+    """Degrees (z, x, y) with r = Rz @ Rx @ Ry for (F, J, 3, 3): of the two solutions, each
+    frame takes the one nearest the previous frame's angles (no jumps near x = +-90, no
+    360-degree wraps), so tools that interpolate the channels do not spin the bones."""
     x = np.arcsin(np.clip(r[..., 2, 1], -1.0, 1.0))
     y = np.arctan2(-r[..., 2, 0], r[..., 2, 2])
     z = np.arctan2(-r[..., 0, 1], r[..., 1, 1])
-    out = np.degrees(np.stack([z, x, y], -1))
-    return np.degrees(np.unwrap(np.radians(out), axis=0)) if out.ndim > 1 else out
+    first = np.stack([z, x, y], -1)                                    # (F, J, 3)
+    second = np.stack([z + np.pi, np.pi - x, y + np.pi], -1)
+    out = np.empty_like(first)
+    out[0] = first[0]
+    two_pi = 2 * np.pi
+    for f in range(1, len(first)):
+        prev = out[f - 1]
+        a = first[f] + two_pi * np.round((prev - first[f]) / two_pi)
+        b = second[f] + two_pi * np.round((prev - second[f]) / two_pi)
+        near_a = np.abs(a - prev).sum(-1, keepdims=True) <= np.abs(b - prev).sum(-1, keepdims=True)
+        out[f] = np.where(near_a, a, b)
+    return np.degrees(out)
 
 
 def ten_joint_bvh_text(dir_vec: np.ndarray, fps: float, lengths=TED_BONE_LENGTHS,
@@ -194,7 +226,7 @@ def ten_joint_bvh_text(dir_vec: np.ndarray, fps: float, lengths=TED_BONE_LENGTHS
     # Joint k turns bone k; its parent is the joint of the bone that ends where bone k starts.
     ends = {child: k for k, (_, child) in enumerate(BONES)}
     parent = [ends.get(p, -1) for p, _ in BONES]
-    world = _swing(np.broadcast_to(rest, d.shape), d)                # (F, 9, 3, 3)
+    world = _continuous_rotations(rest, d)                           # (F, 9, 3, 3)
     local = np.stack([world[:, k] if parent[k] < 0 else
                       np.swapaxes(world[:, parent[k]], -1, -2) @ world[:, k]
                       for k in range(9)], axis=1)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 import time
@@ -26,7 +27,7 @@ from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import ASSETS_DIR
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
-from . import mannequin, pipeline, preview, rig, weights_cache
+from . import keyframes, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
@@ -46,7 +47,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
-        prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False,
         description="Animate a rig with S2AG co-speech gestures from speech and its text, "
                     "without a screen.",
         epilog="Inputs: --audio + --text (one pair), --input-folder (audio and text files "
@@ -95,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     sty.add_argument("--mirror", action="store_true", help="swap left and right")
     sty.add_argument("--seed-bvh", type=Path, help="take the starting pose from this BVH "
                      "(default: the rig's pose at the start frame)")
-    sty.add_argument("--seed-bvh-frame", type=int, default=0, help="its frame (default 0)")
+    sty.add_argument("--seed-bvh-frame", type=int, help="its frame (default 0)")
     mdl = ap.add_argument_group("model")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
                      "checkpoint; default: the bundled weights)")
@@ -121,8 +122,9 @@ class Options:
 def _fps(value: float | None):
     if value is None:
         return None
-    if not value > 0 or value > 1000:
-        raise UsageError(f"--fps must be a positive rate such as 24, 30 or 23.976; got {value}")
+    if not (math.isfinite(value) and 1 <= value <= 1000):
+        raise UsageError(f"--fps must be a frame rate from 1 to 1000 such as 24, 30 or 23.976; "
+                         f"got {value}")
     for rate, base in _FRACTIONAL_RATES.items():
         if abs(value - rate) < 1e-3:
             return base, 1.001
@@ -146,20 +148,25 @@ def _pairs(args) -> list:
     if len(given) != 1:
         raise UsageError("give one input: --audio with --text, --input-folder, --manifest or "
                          "--demo")
+    if args.text is not None and not args.audio:
+        raise UsageError("--text goes with --audio; --demo, a folder or a manifest name their "
+                         "own texts")
     if args.demo:
         return [batch.Pair("s2ag_demo", DEMO_AUDIO, DEMO_TEXT)]
     if args.audio:
         if args.text is None:
             raise UsageError("--audio needs --text (the transcript or subtitles of the speech)")
+        for flag, path in (("--audio", args.audio), ("--text", args.text)):
+            if not path.is_file():
+                raise UsageError(f"{flag} {path} does not exist")
         return [batch.Pair(args.audio.stem, args.audio, args.text)]
-    if args.text is not None:
-        raise UsageError("--text goes with --audio; a folder or manifest names its own texts")
     if args.input_folder:
         return batch.pairs_from_folder(args.input_folder)
     return batch.pairs_from_manifest(args.manifest)
 
 
 def check_options(args) -> Options:
+    resolution, fps = _resolution(args.resolution), _fps(args.fps)
     pairs = _pairs(args)
     kinds = [k.strip().replace("-", "_") for k in
              ("blend,bvh,rig_bvh,mp4" if args.demo and args.outputs == "blend"
@@ -176,8 +183,13 @@ def check_options(args) -> Options:
         raise UsageError(f"--sample must be 0-{args.samples - 1} (one of the --samples takes)")
     if not 1 <= args.side_by_side <= args.samples:
         raise UsageError(f"--side-by-side must be 1-{args.samples} (at most --samples)")
-    if args.variation < 0 or args.expressiveness < 0:
-        raise UsageError("--variation and --expressiveness must be 0 or more")
+    if not all(math.isfinite(v) and v >= 0 for v in (args.variation, args.expressiveness)):
+        raise UsageError("--variation and --expressiveness must be finite numbers, 0 or more")
+    if args.rig is not None and args.blend is None:
+        raise UsageError("--rig names an armature in --blend; give the .blend too")
+    if args.seed_bvh_frame is not None and args.seed_bvh is None:
+        raise UsageError("--seed-bvh-frame picks a frame of --seed-bvh; give the BVH file too")
+    args.seed_bvh_frame = args.seed_bvh_frame or 0
     for flag, path in (("--blend", args.blend), ("--weights", args.weights),
                        ("--seed-bvh", args.seed_bvh)):
         if path is not None and not path.is_file():
@@ -193,15 +205,10 @@ def check_options(args) -> Options:
     except S2AGInputError as exc:
         raise UsageError(f"--weights: {exc}" if args.weights else str(exc)) from None
     _style_value(bundle, args.style)
-    plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite)
-    if args.blend is not None:
-        source = args.blend.resolve()
-        for paths in plan.values():
-            if paths.get("blend") == source:
-                raise UsageError(f"the output {source} is the input --blend: choose another "
-                                 "--out, the input file is never overwritten")
-    return Options(args, pairs, kinds, out_dir, plan, _resolution(args.resolution),
-                   _fps(args.fps))
+    # Never overwrite what we read: the .blend, the seed, the weights, the manifest, speech.
+    plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite,
+                              inputs=(args.blend, args.seed_bvh, args.weights, args.manifest))
+    return Options(args, pairs, kinds, out_dir, plan, resolution, fps)
 
 
 # --------------------------------------------------------------------------- one pair
@@ -216,23 +223,33 @@ def _fresh_scene(args):
 
 
 def _find_rig(blend: Path, name: str | None):
-    arms = [o for o in bpy.data.objects if o.type == 'ARMATURE']
+    """The rig in the .blend's open scene (not other scenes' or orphaned armatures)."""
+    arms = [o for o in bpy.context.scene.objects if o.type == 'ARMATURE']
     if name:
-        obj = bpy.data.objects.get(name)
+        obj = bpy.context.scene.objects.get(name)
         if obj is None or obj.type != 'ARMATURE':
             listed = ", ".join(o.name for o in arms) or "none"
-            raise UsageError(f"{blend} has no armature named '{name}' (armatures: {listed})")
-        return obj
+            raise UsageError(f"{blend}'s scene has no armature named '{name}' (armatures: "
+                             f"{listed})")
+        return _checked_rig(blend, obj)
     if not arms:
         raise UsageError(f"{blend} has no armature: add a rig to it, or leave out --blend to "
                          "animate the S2AG demo mannequin")
     active = bpy.context.view_layer.objects.active
     if active is not None and active.type == 'ARMATURE':
-        return active
+        return _checked_rig(blend, active)
     if len(arms) > 1:
         raise UsageError(f"{blend} has several armatures ({', '.join(o.name for o in arms)}): "
                          "pick one with --rig")
-    return arms[0]
+    return _checked_rig(blend, arms[0])
+
+
+def _checked_rig(blend: Path, obj):
+    try:
+        keyframes.check_armature(obj)   # a linked rig cannot take keys
+    except S2AGInputError as exc:
+        raise UsageError(f"{blend}: {exc}") from None
+    return obj
 
 
 def _add_speech(scene, audio: Path):
@@ -366,13 +383,12 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
             render_s = time.perf_counter() - t0
             if not partials["mp4"].is_file():
                 raise S2AGInputError("the preview render wrote no video")
-        for kind, p in partials.items():
-            os.replace(p, finals[kind])
+        batch.commit(partials, finals)
     except BaseException:
         for p in partials.values():
             p.unlink(missing_ok=True)
         raise
-    style = job.take_names[0].split(" style ", 1)[1].rsplit(" take ", 1)[0]
+    style = job.bundle.speakers[int(scene.s2ag.style)]
     info = {"frames": last - first + 1, "fps": rate, "takes": len(written), "style": style,
             "outputs": {k: str(p) for k, p in finals.items()}}
     if "mp4" in partials:

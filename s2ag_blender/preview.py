@@ -128,11 +128,12 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
             rigs.append(_duplicate(obj, action, left * (width * i), collection))
     bones_of = {r.name: _upper_body_bones(r, mapping) for r in rigs}
     pts = _points(rigs, bones_of, np.linspace(first, last, FRAME_SAMPLES))
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    centre = Vector(((lo + hi) / 2).tolist())
-    extent_x = float(np.ptp(pts @ np.array(left)))
-    extent_y = float(np.ptp(pts @ np.array(up)))
-    depth = float(np.ptp(pts @ np.array(back)))
+    # Extents and centre along the character's own axes (it need not face a world axis).
+    axes = np.stack([np.array(left), np.array(up), np.array(back)])      # rows, orthonormal
+    proj = pts @ axes.T
+    lo, hi = proj.min(axis=0), proj.max(axis=0)
+    centre = Vector((((lo + hi) / 2) @ axes).tolist())
+    extent_x, extent_y, depth = (float(v) for v in hi - lo)
 
     rx, ry = resolution
     cam_data = bpy.data.cameras.new(CAMERA_NAME)
@@ -142,6 +143,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     wide = max(extent_x, extent_y * aspect) if aspect >= 1 else max(extent_y, extent_x / aspect)
     cam_data.ortho_scale = max(wide, 1e-3) * MARGIN
     distance = depth + cam_data.ortho_scale * 2
+    cam_data.clip_start = distance * 1e-3   # scaled with the figure: tiny rigs are not clipped
     cam_data.clip_end = distance * 4
     cam = bpy.data.objects.new(CAMERA_NAME, cam_data)
     scene.collection.objects.link(cam)

@@ -2,6 +2,7 @@
 """model_runtime.batch: pairing, manifests, output plans, refusals."""
 
 import json
+import os
 
 import pytest
 
@@ -61,7 +62,9 @@ def test_output_plan_refuses_existing_files_unless_overwrite(tmp_path):
         batch.plan_outputs(pairs, tmp_path, ["blend", "bvh"], overwrite=False)
     plan = batch.plan_outputs(pairs, tmp_path, ["blend", "bvh", "rig_bvh", "mp4"], True)
     assert [p.name for p in plan["a"].values()] == ["a.blend", "a.bvh", "a.rig.bvh", "a.mp4"]
-    assert batch.partial_path(plan["a"]["rig_bvh"]).name == ".a.rig.partial.bvh"
+    partial = batch.partial_path(plan["a"]["rig_bvh"])
+    assert partial.name == f".a.rig.{os.getpid()}.partial.bvh"
+    assert "#" not in batch.partial_path(tmp_path / "take#1.mp4").name   # Blender's frame mark
 
 
 def test_output_folder_must_exist_and_take_a_file(tmp_path):
@@ -71,3 +74,47 @@ def test_output_folder_must_exist_and_take_a_file(tmp_path):
         batch.check_output_folder("/sys")
     assert batch.check_output_folder(tmp_path) == tmp_path.resolve()
     assert list(tmp_path.iterdir()) == []   # the write probe leaves nothing
+
+
+def test_outputs_that_collide_or_hit_an_input_are_refused(tmp_path):
+    _touch(tmp_path, "a.wav", "a.flac", "a.txt")
+    with pytest.raises(S2AGInputError, match="several audio files named a"):
+        batch.pairs_from_folder(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    x = batch.Pair("x", tmp_path / "a.wav", tmp_path / "a.txt")
+    x_rig = batch.Pair("x.rig", tmp_path / "a.wav", tmp_path / "a.txt")
+    with pytest.raises(S2AGInputError, match="would both write x.rig.bvh"):
+        batch.plan_outputs([x, x_rig], out, ["bvh", "rig_bvh"], overwrite=True)
+    upper = batch.Pair("X", tmp_path / "a.wav", tmp_path / "a.txt")
+    with pytest.raises(S2AGInputError, match="would both write"):
+        batch.plan_outputs([x, upper], out, ["blend"], overwrite=True)   # case-blind
+    seed = out / "x.bvh"
+    seed.write_text("the user's seed")
+    with pytest.raises(S2AGInputError, match="is one of the inputs"):
+        batch.plan_outputs([x], out, ["bvh"], overwrite=True, inputs=[seed])
+    (out / "x.mp4").mkdir()
+    with pytest.raises(S2AGInputError, match="not plain files"):
+        batch.plan_outputs([x], out, ["mp4"], overwrite=True)
+
+
+def test_commit_is_all_or_nothing(tmp_path):
+    finals = {k: tmp_path / f"t.{k}" for k in ("blend", "bvh")}
+    for p in finals.values():
+        p.write_text("old")
+    partials = {k: batch.partial_path(p) for k, p in finals.items()}
+    partials["blend"].write_text("new")          # the bvh partial is missing: the commit fails
+    with pytest.raises(OSError):
+        batch.commit(partials, finals)
+    assert [p.read_text() for p in finals.values()] == ["old", "old"]
+    partials["bvh"].write_text("new")
+    partials["blend"].write_text("new")
+    batch.commit(partials, finals)
+    assert [p.read_text() for p in finals.values()] == ["new", "new"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.blend", "t.bvh"]
+
+
+def test_csv_manifest_with_a_byte_order_mark(tmp_path):
+    _touch(tmp_path, "x.wav", "x.txt")
+    (tmp_path / "m.csv").write_bytes("\ufeffaudio,text\nx.wav,x.txt\n".encode("utf-8"))
+    assert [p.name for p in batch.pairs_from_manifest(tmp_path / "m.csv")] == ["x"]

@@ -78,3 +78,29 @@ def test_bad_bvh_files_are_named_with_the_problem(tmp_path):
         bvh.write_text_atomically(good, "x")
     assert "ROOT Spine" in good.read_text()
     assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+
+
+def test_a_bone_sweeping_past_the_opposite_of_its_rest_does_not_flip(tmp_path):
+    """A smooth 3-degree-a-frame arm sweep through the direction opposite its rest: the
+    written rotations and angle channels change smoothly too (no 180-degree flips)."""
+    mean = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
+    mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+    rest = mean[4]
+    side = np.cross(rest, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    angles = np.radians(np.arange(120, 241, 3.0))          # passes 180: straight against rest
+    d = np.repeat(mean[None], len(angles), axis=0)
+    d[:, 4] = np.cos(angles)[:, None] * rest + np.sin(angles)[:, None] * side
+    parsed_path = tmp_path / "sweep.bvh"
+    parsed_path.write_text(bvh.ten_joint_bvh_text(d, 15))
+    parsed = bvh.read_bvh(parsed_path)
+    pos, rot = bvh.bvh_forward_kinematics(parsed)
+    j = parsed.names.index("LeftUpperArm")
+    step = np.einsum("fij,fik->fjk", rot[:-1, j], rot[1:, j])   # R_f^T R_{f+1}
+    turn = np.degrees(np.arccos(np.clip((np.trace(step, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert turn.max() < 4.0, turn.max()                        # the bone's own 3 degrees
+    assert np.abs(np.diff(parsed.frames[:, 6:], axis=0)).max() < 10.0
+    tails = bvh.bone_tails(parsed, pos, rot)
+    direction = tails[:, j] - pos[:, j]
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    assert np.abs(direction - d[:, 4] @ bvh.TED_TO_BVH.T).max() < 1e-4   # still exact

@@ -228,6 +228,10 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         (["--out", out, "--no-such-option"], "unrecognized arguments: --no-such-option"),
         (["--out", out, "--outputs", "blend,gif"], "--outputs"),
         (["--out", out, "--style", "nobody"], "the weights have no style 'nobody'"),
+        (["--out", out, "--over"], "unrecognized arguments: --over"),   # no abbreviations
+        (["--out", out, "--rig", "Armature"], "--rig names an armature in --blend"),
+        (["--out", out, "--fps", "0.3"], "--fps must be a frame rate from 1"),
+        (["--out", out, "--variation", "nan"], "finite"),
         (["--out", out, "--weights", no_rig], "--weights: cannot import"),
         (["--out", out, "--blend", no_rig, "--outputs", "bvh"], "has no armature"),
     ]
