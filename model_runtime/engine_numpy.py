@@ -347,7 +347,8 @@ class AffectiveEncoder:
         """The decoder's input is a few seed frames followed by zeros. An output frame reads
         only `radius` frames either side per block, so frames beyond the seed's reach are the
         same as for an all-zero input: those come from a cached zero run, and each block runs
-        only on the frames the seed reaches plus its radius. Same numbers, ~40 % less work."""
+        only on the frames the seed reaches plus its radius. The same numbers up to float32
+        rounding (BLAS blocks shorter products differently: < 1e-5), a quarter less work."""
         b, _, steps, _ = x.shape
         zero = self._zero_run(steps, x.shape[1], x.shape[3], blocks)
         cone = last
