@@ -107,6 +107,23 @@ def _duplicate(obj, action, offset: Vector, collection):
     return twin
 
 
+def _label_takes(scene, n: int, x0: float, width: float, size: float, bottom: float,
+                 front: float, axes) -> None:
+    """"take i" under each figure, on the image's bottom edge, facing the camera."""
+    left, up, back = (Vector(a.tolist()) for a in axes)
+    facing = Matrix((tuple(left), tuple(up), tuple(-back))).transposed().to_4x4()
+    for i in range(n):
+        curve = bpy.data.curves.new(f"S2AG preview take {i}", 'FONT')
+        curve.body = f"take {i}"
+        curve.align_x = 'CENTER'
+        curve.size = size
+        label = bpy.data.objects.new(curve.name, curve)
+        label.color = (0.95, 0.95, 0.95, 1.0)
+        scene.collection.objects.link(label)
+        where = left * (x0 + width * i) + up * (bottom + 0.5 * size) + back * front
+        label.matrix_world = Matrix.Translation(where) @ facing
+
+
 def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=None,
           side_by_side: int = 1):
     """Set the scene up to render the preview: copies of the rig for extra takes, a camera
@@ -116,7 +133,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     left, back, up = (Vector(frame[:, i]) for i in range(3))
     if not _deformed_meshes(obj):
         _stick_figure(obj, scene.collection)
-    rigs = [obj]
+    rigs, width, span = [obj], 0.0, np.zeros((0, 3))
     if side_by_side > 1:
         keyframes.assign_take(obj, actions[0])
         span = _points([obj], {obj.name: _upper_body_bones(obj, mapping)},
@@ -132,6 +149,10 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     axes = np.stack([np.array(left), np.array(up), np.array(back)])      # rows, orthonormal
     proj = pts @ axes.T
     lo, hi = proj.min(axis=0), proj.max(axis=0)
+    label = 0.0
+    if len(rigs) > 1:   # room for the labels, readable at the row's width
+        label = max(0.07 * float(hi[1] - lo[1]), 0.035 * float(hi[0] - lo[0]))
+        lo[1] -= 1.8 * label
     centre = Vector((((lo + hi) / 2) @ axes).tolist())
     extent_x, extent_y, depth = (float(v) for v in hi - lo)
 
@@ -153,6 +174,11 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     rot = Matrix((tuple(left), tuple(up), tuple(forward))).transposed()
     cam.matrix_world = Matrix.Translation(centre + forward * distance) @ rot.to_4x4()
     scene.camera = cam
+    if label:
+        half_height = cam_data.ortho_scale / 2 / max(aspect, 1.0)
+        x0 = span @ axes[0]
+        _label_takes(scene, len(rigs), float(x0.min() + x0.max()) / 2, width, label,
+                     float((lo[1] + hi[1]) / 2) - half_height, float(lo[2]), axes)
 
     render = scene.render
     render.engine = 'BLENDER_WORKBENCH'
