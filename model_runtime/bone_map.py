@@ -36,13 +36,12 @@ clavicle. Without parents, name order decides.
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from .atomic_file import write_atomically
 from .errors import S2AGInputError
 from .retarget import SLOTS
 
@@ -385,15 +384,8 @@ def save_preset(path, mapping: Mapping, rig_name: str, overwrite: bool = False) 
         except FileExistsError:
             raise S2AGInputError(f"the preset {path} already exists: choose another name") from None
         return path
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".s2ag-preset-", suffix=".json")
-    try:   # written whole, then moved over: a crash never leaves half a preset
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    # written whole, then moved over: a crash never leaves half a preset
+    return write_atomically(path, lambda f: f.write(text), text=True)
 
 
 def load_preset(path) -> dict[str, str | None]:

@@ -11,14 +11,13 @@ Rotation channels Z X Y: local rotation Rz @ Rx @ Ry, as most BVH tools write th
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .atomic_file import write_atomically
 from .errors import S2AGInputError
 from .skeleton import BONES, TED_BONE_LENGTHS, TED_MEAN_DIR_VEC, TED_TO_BLENDER
 
@@ -285,23 +284,13 @@ def ten_joint_positions(dir_vec: np.ndarray, lengths=TED_BONE_LENGTHS) -> np.nda
     return pos
 
 
-def write_text_atomically(path, text: str, overwrite: bool = False) -> Path:
-    """Write via a temporary file in the same folder: a failed write leaves nothing behind."""
+def write_text(path, text: str, overwrite: bool = False) -> Path:
+    """Write BVH text whole or not at all (refusing an existing file unless `overwrite`)."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise S2AGInputError(f"{path} exists; pass overwrite to replace it")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # mkstemp's 0600 is for secrets; this is a motion file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(path, lambda f: f.write(text), text=True,
+                            refuse_existing=not overwrite)
 
 
 # --------------------------------------------------------------------------- seed pose

@@ -4,13 +4,12 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from . import skeleton
+from .atomic_file import write_atomically
 from .errors import S2AGInputError
 from .synthesis import Motion
 
@@ -34,15 +33,7 @@ def save_motion(path, motion: Motion, info: dict | None = None, overwrite: bool 
         "convention": np.array(json.dumps(skeleton.convention())),
         "info": np.array(json.dumps(info or {})),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def load_motion(path) -> dict:

@@ -20,13 +20,13 @@ import math
 import mmap
 import os
 import struct
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .config import ModelConfig, expected_shapes, tcn_aliases
+from .atomic_file import write_atomically
 from .errors import S2AGInputError
 
 FORMAT_NAME = "s2ag-weights"
@@ -221,23 +221,14 @@ def write_safetensors(path, tensors: dict, metadata: dict, overwrite: bool = Fal
         header, arrays = _build_header(stored, metadata)
     except (TypeError, ValueError) as exc:
         raise S2AGInputError(f"cannot save '{path}': metadata is not plain JSON ({exc})") from None
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(struct.pack("<Q", len(header)))
-            f.write(header)
-            for arr in arrays:
-                f.write(arr.data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a weights file is meant to be shared
-        if path.exists() and not overwrite:  # appeared while we were writing
-            raise S2AGInputError(f"refusing to overwrite '{path}': the file exists")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+
+    def write(f):
+        f.write(struct.pack("<Q", len(header)))
+        f.write(header)
+        for arr in arrays:
+            f.write(arr.data)
+
+    return write_atomically(path, write, refuse_existing=not overwrite)
 
 
 def save_bundle(bundle: ModelBundle, path, overwrite: bool = False) -> Path:

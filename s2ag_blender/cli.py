@@ -364,7 +364,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
             p.unlink(missing_ok=True)
         if "bvh" in partials:
             directions = pipeline.shaped_motion(job, motion)[a.sample]
-            bvh.write_text_atomically(partials["bvh"], bvh.ten_joint_bvh_text(
+            bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
                 directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
         if "rig_bvh" in partials:
             _export_rig_bvh(obj, partials["rig_bvh"], first, last)

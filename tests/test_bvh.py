@@ -17,7 +17,7 @@ def _motion(n=40, spread=0.35, seed=0):
 
 def test_written_bvh_reads_back_to_the_generated_joints(tmp_path):
     d = _motion()
-    path = bvh.write_text_atomically(tmp_path / "m.bvh", bvh.ten_joint_bvh_text(d, 15))
+    path = bvh.write_text(tmp_path / "m.bvh", bvh.ten_joint_bvh_text(d, 15))
     parsed = bvh.read_bvh(path)
     assert parsed.names == list(bvh.TEN_JOINT_NAMES)
     assert len(parsed.frames) == len(d) and parsed.frame_time == pytest.approx(1 / 15)
@@ -75,7 +75,7 @@ def test_bad_bvh_files_are_named_with_the_problem(tmp_path):
     with pytest.raises(S2AGInputError, match="no frames"):
         bvh.ten_joint_bvh_text(np.zeros((0, 27)), 15)
     with pytest.raises(S2AGInputError, match="exists"):
-        bvh.write_text_atomically(good, "x")
+        bvh.write_text(good, "x")
     assert "ROOT Spine" in good.read_text()
     assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
 
