@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import bone_map, retarget
 from .atomic_file import write_atomically
 from .errors import S2AGInputError
 from .skeleton import BONES, TED_BONE_LENGTHS, TED_MEAN_DIR_VEC, TED_TO_BLENDER
@@ -155,20 +156,11 @@ def bvh_forward_kinematics(bvh: Bvh) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- writing
 
 def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) taking unit vectors a onto b by the shortest turn."""
-    v = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)[..., None, None]
-    vx = np.zeros(v.shape[:-1] + (3, 3))
-    vx[..., 0, 1], vx[..., 0, 2], vx[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    vx = vx - np.swapaxes(vx, -1, -2)
-    eye = np.broadcast_to(np.eye(3), vx.shape)
-    near_opposite = c < -1.0 + 1e-9
-    # Opposite vectors: any half turn about an axis perpendicular to a.
-    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
-    perp /= np.linalg.norm(perp, axis=-1, keepdims=True)
-    half_turn = 2 * perp[..., :, None] * perp[..., None, :] - eye
-    rodrigues = eye + vx + vx @ vx / np.where(near_opposite, 1.0, 1.0 + c)
-    return np.where(near_opposite, half_turn, rodrigues)
+    """Rotation matrices (..., 3, 3) taking unit vectors a onto b by the shortest turn
+    (retarget.swing_between; for opposite vectors a half turn about an axis across a)."""
+    across = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0]))
+    across /= np.linalg.norm(across, axis=-1, keepdims=True)
+    return retarget.matrix_from_quat(retarget.swing_between(a, b, across))
 
 
 def _continuous_rotations(rest: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -328,8 +320,6 @@ def seed_pose_from_bvh(path, frame: int = 0, mean_dir_vec=TED_MEAN_DIR_VEC) -> n
     30 degrees), so any BVH axis convention works, even files whose rest pose is not a pose
     (all offsets along one axis). Bones not found take the mean pose.
     """
-    from . import bone_map, retarget   # retarget pulls in more than reading a file needs
-
     bvh = read_bvh(path)
     n = len(bvh.frames)
     if not 0 <= frame < n:
