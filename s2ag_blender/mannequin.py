@@ -44,7 +44,7 @@ def _side(sign: int, suffix: str) -> dict:
 BONES = {**_CENTRE, **_side(+1, ".L"), **_side(-1, ".R")}
 
 
-def box_corners(head: Vector, tail: Vector, half: tuple) -> list:
+def _box(head: Vector, tail: Vector, half: tuple) -> list:
     """The 8 corners of a box around the bone, in the bone's own frame."""
     axis = (tail - head).normalized()
     ref = Vector((0, 1, 0)) if abs(axis.y) < 0.9 else Vector((1, 0, 0))
@@ -55,8 +55,8 @@ def box_corners(head: Vector, tail: Vector, half: tuple) -> list:
             for end in (head, tail) for su in (-1, 1) for sv in (-1, 1)]
 
 
-# Quads of a box whose corners are ordered as in box_corners (head ring 0-3, tail ring 4-7).
-BOX_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
+# Quads of a box whose corners are ordered as in _box (head ring 0-3, tail ring 4-7).
+_BOX_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
               (1, 5, 7, 3))
 
 
@@ -71,27 +71,37 @@ def _build_bones(arm_obj) -> None:
             bone.use_connect = connected
 
 
-def _build_body(collection, arm_obj):
+def box_body(collection, arm_obj, name: str, boxes) -> object:
+    """A mesh of boxes, each fully weighted to its bone and deformed by `arm_obj`.
+
+    boxes: (bone name, head, tail, (a, b) half-sizes across the bone), in armature space.
+    """
     verts, faces, groups = [], [], []
-    for name, (head, tail, _, _, half) in BONES.items():
+    for bone, head, tail, half in boxes:
         first = len(verts)
-        verts.extend(box_corners(Vector(head), Vector(tail), half))
-        faces.extend(tuple(first + i for i in face) for face in BOX_FACES)
-        groups.append((name, range(first, first + 8)))
-    mesh = bpy.data.meshes.new(f"{NAME} Body")
+        verts.extend(_box(Vector(head), Vector(tail), half))
+        faces.extend(tuple(first + i for i in face) for face in _BOX_FACES)
+        groups.append((bone, range(first, first + 8)))
+    mesh = bpy.data.meshes.new(name)
     mesh.from_pydata([tuple(v) for v in verts], [], faces)
     bm = bmesh.new()  # boxes of any orientation: let Blender point every face outward
     bm.from_mesh(mesh)
     bmesh.ops.recalc_face_normals(bm, faces=bm.faces)
     bm.to_mesh(mesh)
     bm.free()
-    body = bpy.data.objects.new(f"{NAME} Body", mesh)
+    body = bpy.data.objects.new(name, mesh)
     collection.objects.link(body)
-    for name, indices in groups:
-        body.vertex_groups.new(name=name).add(list(indices), 1.0, 'REPLACE')
-    body.parent = arm_obj
+    for bone, indices in groups:
+        body.vertex_groups.new(name=bone).add(list(indices), 1.0, 'REPLACE')
+    body.parent = arm_obj       # mesh space = armature space: the boxes sit on the rest bones
     body.modifiers.new("Armature", 'ARMATURE').object = arm_obj
     return body
+
+
+def _build_body(collection, arm_obj):
+    return box_body(collection, arm_obj, f"{NAME} Body",
+                    [(name, head, tail, half)
+                     for name, (head, tail, _, _, half) in BONES.items()])
 
 
 def build(context):

@@ -63,26 +63,10 @@ def _stick_figure(obj, collection):
     """A box around each deforming bone, for a rig without a mesh of its own: Workbench
     renders meshes only, and a preview of nothing helps nobody. Preview scene only."""
     bones = [b for b in obj.data.bones if b.use_deform] or list(obj.data.bones)
-    verts, faces, groups = [], [], []
-    for bone in bones:
-        head, tail = Vector(bone.head_local), Vector(bone.tail_local)
-        if (tail - head).length < 1e-6:
-            continue
-        half = 0.18 * (tail - head).length
-        first = len(verts)
-        verts.extend(mannequin.box_corners(head, tail, (half, half)))
-        faces.extend(tuple(first + i for i in face) for face in mannequin.BOX_FACES)
-        groups.append((bone.name, range(first, first + 8)))
-    mesh = bpy.data.meshes.new(f"{obj.name} S2AG preview body")
-    mesh.from_pydata([tuple(v) for v in verts], [], faces)
-    mesh.validate()
-    body = bpy.data.objects.new(mesh.name, mesh)
-    collection.objects.link(body)
-    for name, indices in groups:
-        body.vertex_groups.new(name=name).add(list(indices), 1.0, 'REPLACE')
-    body.parent = obj           # mesh space = armature space: the boxes sit on the rest bones
+    boxes = [(b.name, b.head_local, b.tail_local, (0.18 * b.length,) * 2)
+             for b in bones if b.length > 1e-6]
+    body = mannequin.box_body(collection, obj, f"{obj.name} S2AG preview body", boxes)
     body.color = (0.95, 0.6, 0.3, 1.0)     # Workbench shows object colours (see stage)
-    body.modifiers.new("Armature", 'ARMATURE').object = obj
     return body
 
 
