@@ -296,6 +296,7 @@ class AffectiveEncoder:
         self.conv4 = conv1d_from(t, f"{prefix}.conv4", padding=1)
         self.bn4 = BatchNorm(t, f"{prefix}.batch_norm4")
         self.parts = np.array(BODY_PARTS).reshape(-1)
+        self._zero_cache = {}   # (T, C, V) -> every block's output for an all-zero input
 
     # The encoder as five blocks, each with the time axis at 2 and a temporal radius (how many
     # frames on either side one output frame reads): convolutions, BatchNorm and graph mixing.
@@ -361,7 +362,7 @@ class AffectiveEncoder:
 
     def _zero_run(self, steps: int, channels: int, nodes: int, blocks) -> list:
         key = (steps, channels, nodes)
-        cache = self.__dict__.setdefault("_zero_cache", {})
+        cache = self._zero_cache
         if key not in cache:
             x, outs = np.zeros((1, channels, steps, nodes), F32), []
             for block, _ in blocks:

@@ -27,7 +27,7 @@ from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import ASSETS_DIR
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
-from . import keyframes, mannequin, pipeline, preview, rig, weights_cache
+from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
@@ -257,8 +257,7 @@ def _add_speech(scene, audio: Path):
         raise S2AGInputError(f"the audio file {audio} does not exist")
     se = scene.sequence_editor or scene.sequence_editor_create()
     strips = se.strips if hasattr(se, "strips") else se.sequences
-    used = {s.channel for s in (se.strips_all if hasattr(se, "strips_all")
-                                else se.sequences_all)}
+    used = {s.channel for s in audio_source.sequencer_strips(scene)}
     channel = next(c for c in range(1, 129) if c not in used)
     try:
         return strips.new_sound("S2AG " + audio.stem, str(audio.resolve()), channel,
