@@ -23,10 +23,10 @@ import subprocess
 import sys
 import tempfile
 import time
-import wave
 from pathlib import Path
 
 import numpy as np
+from bench_addon import _write_wav   # this folder is on sys.path when run as a script
 
 REPO = Path(__file__).resolve().parents[1]
 MANIFEST = REPO.parent / "shared" / "data" / "speech" / "manifest.json"
@@ -56,11 +56,7 @@ def write_speech(path: Path, seconds: float, offset: int = 0) -> Path:
         i += 1
     samples = np.concatenate(parts)
     samples = np.pad(samples, (0, max(int(seconds * 16000) - len(samples), 0)))
-    with wave.open(str(path), "wb") as out:
-        out.setnchannels(1)
-        out.setsampwidth(2)
-        out.setframerate(16000)
-        out.writeframes((np.clip(samples, -1, 1) * 32767).astype("<i2").tobytes())
+    _write_wav(path, samples)
     path.with_suffix(".txt").write_text(" ".join(words) + "\n", encoding="utf-8")
     return path
 

@@ -36,18 +36,23 @@ def build_zip(out_dir: Path, source: Path = REPO) -> Path:
     return sorted(out_dir.glob("*.zip"))[-1]
 
 
-def run_driver(driver: Path, zip_path: Path, tmp_path: Path, *args, timeout=300) -> tuple:
-    """(result dict, log) of one driver run in a fresh bpy process."""
-    profile = {name: tmp_path / name.lower() for name in
-               ("BLENDER_USER_RESOURCES", "BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS")}
-    for folder in profile.values():
-        folder.mkdir(exist_ok=True)
-    env = {**os.environ, **{k: str(v) for k, v in profile.items()}}
+def profile_env(profile: Path) -> dict:
+    """The environment of a bpy process whose Blender profile folders live in `profile`."""
+    env = {**os.environ}
+    for name in ("BLENDER_USER_RESOURCES", "BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS"):
+        folder = profile / name.lower()
+        folder.mkdir(parents=True, exist_ok=True)
+        env[name] = str(folder)
     env.pop("PYTHONPATH", None)
     env["OMP_NUM_THREADS"] = env.get("OMP_NUM_THREADS", "2")  # a shared 2-core machine
+    return env
+
+
+def run_driver(driver: Path, zip_path: Path, tmp_path: Path, *args, timeout=300) -> tuple:
+    """(result dict, log) of one driver run in a fresh bpy process."""
     proc = subprocess.run([sys.executable, "-I", str(driver), str(zip_path), *map(str, args)],
-                          capture_output=True, text=True, env=env, cwd=tmp_path,
-                          timeout=timeout, stdin=subprocess.DEVNULL)
+                          capture_output=True, text=True, env=profile_env(tmp_path),
+                          cwd=tmp_path, timeout=timeout, stdin=subprocess.DEVNULL)
     log = f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT:")]
     if proc.returncode != 0 or len(lines) != 1:

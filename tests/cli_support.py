@@ -2,27 +2,15 @@
 """Shared by the command-line tests: install the built zip into a temporary Blender profile,
 run `python -m s2ag_blender` from the installed folder, read a video back with ffmpeg."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from addon_support import run_driver
+from addon_support import profile_env, run_driver
 
 HERE = Path(__file__).resolve().parent
-
-
-def profile_env(profile: Path) -> dict:
-    env = {**os.environ}
-    for name in ("BLENDER_USER_RESOURCES", "BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS"):
-        folder = profile / name.lower()
-        folder.mkdir(parents=True, exist_ok=True)
-        env[name] = str(folder)
-    env.pop("PYTHONPATH", None)
-    env["OMP_NUM_THREADS"] = env.get("OMP_NUM_THREADS", "2")
-    return env
 
 
 def install(zip_path: Path, profile: Path) -> Path:
