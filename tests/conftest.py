@@ -1,12 +1,33 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Shared test fixtures: where the reference fixtures and data live."""
 
+import os
+import subprocess
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+
+
+def _shared() -> Path:
+    """../shared beside the checkout; else $S2AG_SHARED; else beside the checkout this one
+    was cloned from (a throw-away clone in a temporary folder, as CI checks are run)."""
+    beside = REPO.parent / "shared"
+    if beside.is_dir():
+        return beside
+    if os.environ.get("S2AG_SHARED"):
+        return Path(os.environ["S2AG_SHARED"])
+    origin = subprocess.run(["git", "-C", str(REPO), "config", "--get", "remote.origin.url"],
+                            capture_output=True, text=True).stdout.strip()
+    if origin and Path(origin).is_dir():
+        candidate = Path(origin).resolve().parent / "shared"
+        if candidate.is_dir():
+            return candidate
+    return beside
+
+
+SHARED = _shared()
 REFERENCE = SHARED / "reference"
 DATA = SHARED / "data"
 
@@ -14,12 +35,14 @@ DATA = SHARED / "data"
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
     if not REFERENCE.is_dir():
-        pytest.fail(f"reference fixtures not found at {REFERENCE}; clone the repo beside shared/")
+        pytest.fail(f"reference fixtures not found at {REFERENCE}; clone the repo beside "
+                    "shared/ or set S2AG_SHARED")
     return REFERENCE
 
 
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA.is_dir():
-        pytest.fail(f"shared data not found at {DATA}; clone the repo beside shared/")
+        pytest.fail(f"shared data not found at {DATA}; clone the repo beside shared/ or set "
+                    "S2AG_SHARED")
     return DATA
