@@ -320,8 +320,7 @@ def _quiet(enabled: bool):
 
 def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
     import addon_utils
-    if not hasattr(bpy.ops.export_anim, "bvh") or "io_anim_bvh" not in \
-            bpy.context.preferences.addons:
+    if not addon_utils.check("io_anim_bvh")[1]:   # Blender's BVH add-on, on by default
         addon_utils.enable("io_anim_bvh", default_set=False)
     view_layer = bpy.context.view_layer
     for o in view_layer.objects:
