@@ -33,7 +33,7 @@ def matmul(x: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def leaky_relu(x: np.ndarray, slope: float) -> np.ndarray:
-    return np.where(x > 0, x, x * F32(slope))
+    return np.maximum(x, x * F32(slope))   # for 0 <= slope <= 1: the same, in one pass less
 
 
 # ------------------------------------------------------------------------- layer helpers
@@ -118,53 +118,59 @@ class GRU:
             # stacked (2, H, 3H) and (2, 1, H) so one call advances both
             w_in = _f(np.concatenate([dirs[0][0], dirs[1][0]], axis=1))
             b_in = _f(np.concatenate([dirs[0][1], dirs[1][1]]))
-            w_hh = _f(np.stack([dirs[0][2], dirs[1][2]]))
-            b_hn = _f(np.stack([dirs[0][3], dirs[1][3]])[:, None, :])
-            self.layers.append((w_in, b_in, w_hh, b_hn))
+            # W_hh with b_hn as an extra row, met by a constant 1 after each state: (2, H+1, 3H)
+            w_hh = np.zeros((2, hidden + 1, 3 * hidden), F32)
+            for d, (_, _, w, b_hn) in enumerate(dirs):
+                w_hh[d, :hidden], w_hh[d, hidden, 2 * hidden:] = w, b_hn
+            self.layers.append((w_in, b_in, w_hh))
 
     def input_weights(self, layer: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return self.layers[layer][0], self.layers[layer][1]
 
     def __call__(self, x: np.ndarray | None, first_projection: np.ndarray | None = None):
         """x (B, T, D) -> (B, T, 2H). `first_projection` replaces layer 0's x @ W + b."""
-        for i, (w_in, b_in, w_hh, b_hn_half) in enumerate(self.layers):
+        for i, (w_in, b_in, w_hh) in enumerate(self.layers):
             proj = first_projection if (i == 0 and first_projection is not None) else \
                 matmul(x, w_in) + b_in
-            x = self._run(proj, w_hh, b_hn_half)
+            x = self._run(proj, w_hh)
         return x
 
-    def _run(self, proj, w_hh_t, b_hn_half):
+    def _run(self, proj, w_hh):
         """Both directions at once: step s advances the forward pass at frame s and the
         backward pass at frame T-1-s. Time-major, so each step is one stacked
-        (2, B, H) @ (2, H, 3H) product (the layout OpenBLAS runs fastest for a few samples:
-        30 % faster than W @ h here) and every slice is contiguous."""
+        (2, B, H+1) @ (2, H+1, 3H) product (the layout OpenBLAS runs fastest for a few
+        samples: 30 % faster than W @ h here) and every slice is contiguous."""
         b, steps, _ = proj.shape
         hid = self.hidden
         p = proj.reshape(b, steps, 2, 3 * hid)
         p = np.stack([p[:, :, 0], p[:, ::-1, 1]], axis=2)          # backward in its own order
-        p = np.ascontiguousarray(p.transpose(1, 2, 0, 3))          # (T, 2, B, 3H)
-        out = np.empty((steps + 1, 2, b, hid), F32)              # row 0: the zero state
-        out[0] = 0.0
+        p = p.transpose(1, 2, 0, 3)                                # (T, 2, B, 3H)
+        p_rz, p_n = np.ascontiguousarray(p[..., :2 * hid]), np.ascontiguousarray(p[..., 2 * hid:])
+        states = np.empty((steps + 1, 2, b, hid + 1), F32)       # row 0: the zero state
+        states[0] = 0.0
+        states[..., hid] = 1.0                                    # meets W_hh's b_hn row
+        h_of = states[..., :hid]
         gh = np.empty((2, b, 3 * hid), F32)
-        rz1 = np.empty((2, b, 2 * hid), F32)
+        gh_rz, gh_n = gh[..., :2 * hid], gh[..., 2 * hid:]
+        rz = np.empty((2, b, 2 * hid), F32)
+        r, z = rz[..., :hid], rz[..., hid:]
         n = np.empty((2, b, hid), F32)
-        # In place, into preallocated buffers: at these sizes numpy's per-call overhead is a
-        # third of a step, and allocation is most of that.
+        # In place, into preallocated buffers: at these sizes numpy's per-call overhead is
+        # most of a step, and allocation is most of that.
         for s in range(steps):
-            g, h, new = p[s], out[s], out[s + 1]
-            np.matmul(h, w_hh_t, out=gh)
-            np.add(g[..., :2 * hid], gh[..., :2 * hid], out=rz1)
-            np.tanh(rz1, out=rz1)
-            rz1 += 1.0                                   # 2 * sigmoid for r and z
-            np.add(gh[..., 2 * hid:], b_hn_half, out=n)
-            n *= rz1[..., :hid]
-            n += g[..., 2 * hid:]
+            h, new = h_of[s], h_of[s + 1]
+            np.matmul(states[s], w_hh, out=gh)
+            np.add(p_rz[s], gh_rz, out=rz)
+            np.tanh(rz, out=rz)
+            rz += 1.0                                   # 2 * sigmoid for r and z
+            np.multiply(gh_n, r, out=n)
+            n += p_n[s]
             np.tanh(n, out=n)
-            np.subtract(h, n, out=new)                   # (1 - z) n + z h = n + (h - n) z
-            new *= rz1[..., hid:]
-            new *= F32(0.5)
+            np.subtract(h, n, out=new)                  # (1 - z) n + z h = n + (h - n) z
+            new *= z
+            new *= 0.5
             new += n
-        out = out[1:]
+        out = h_of[1:]
         fwd = out[:, 0].transpose(1, 0, 2)
         bwd = out[::-1, 1].transpose(1, 0, 2)
         return np.concatenate([fwd, bwd], axis=2)
@@ -234,142 +240,157 @@ class WavEncoder:
         return self.convs[3](x).transpose(0, 2, 1)
 
 
+class TimeConv:
+    """A convolution over the time axis of (B, T, F) frames, zero padded (odd kernel k,
+    centred): each output frame is the k frames around it, flattened, times one (F * k, O)
+    matrix. Any mixing across the feature axis (graph nodes, channels) sits in that matrix."""
+
+    def __init__(self, taps: np.ndarray, bias: np.ndarray):  # taps (k, F, O)
+        k, f, o = taps.shape
+        assert k % 2 == 1, "centred time kernels only"
+        self.k, self.pad = k, k // 2
+        self.w = _f(taps.reshape(k * f, o))                       # row tap * F + f
+        self.b = _f(bias)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        b, steps, f = x.shape
+        if self.k > 1:
+            x = np.pad(x, ((0, 0), (self.pad, self.pad), (0, 0)))
+            # (B, T, k, F): copied frame by frame, whole feature rows at a time
+            x = sliding_window_view(x, self.k, axis=1).transpose(0, 1, 3, 2)
+        y = x.reshape(b * steps, -1) @ self.w
+        y += self.b
+        return y.reshape(b, steps, -1)
+
+
+def _folded(taps: np.ndarray, bias: np.ndarray, bn: BatchNorm, nodes: int = 1) -> TimeConv:
+    """TimeConv followed by an eval-mode BatchNorm over its channels (repeated per node)."""
+    scale, shift = np.tile(bn.scale, nodes), np.tile(bn.shift, nodes)
+    return TimeConv(taps * scale, bias * scale + shift)
+
+
 class STGraphConv:
+    """One spatial-temporal graph block on (B, T, V * C) frames, node-major (feature v * C + c).
+
+    The reference's graph convolution (a temporal conv to K * C channels, then node mixing by
+    each adjacency slice, summed over slices), its BatchNorm, its (time, node index) conv and
+    its 1x1 residual are each one dense matrix here: the graph, the node kernel's zero padding
+    and the BatchNorms are folded into the weights at load time. Two products and a residual.
+    """
+
     def __init__(self, t: dict, prefix: str, adjacency: np.ndarray):
-        self.A = adjacency  # (K, V, V)
-        w = t[f"{prefix}.gcn.conv.weight"][..., 0]  # (K*C, C_in, 9)
-        self.gcn = Conv1d(w, t[f"{prefix}.gcn.conv.bias"], padding=w.shape[2] // 2)
-        self.bn0 = BatchNorm(t, f"{prefix}.tcn.0")
-        w2 = t[f"{prefix}.tcn.2.weight"]  # (O, C, kt, kv)
-        self.kt, self.kv = w2.shape[2], w2.shape[3]
-        # one (C * kv, O) matrix per temporal tap: row c * kv + j is channel c at node offset j
-        self.w2 = [_f(w2[:, :, dt, :].transpose(1, 2, 0).reshape(-1, w2.shape[0]))
-                   for dt in range(self.kt)]
-        self.b2 = _f(t[f"{prefix}.tcn.2.bias"])
-        self.bn3 = BatchNorm(t, f"{prefix}.tcn.3")
-        self.res = _f(t[f"{prefix}.residual.0.weight"][:, :, 0, 0].T)
-        self.res_b = _f(t[f"{prefix}.residual.0.bias"])
-        self.bn_res = BatchNorm(t, f"{prefix}.residual.1")
+        a = adjacency.astype(np.float64)                      # (K, V, V)
+        n_slices, nodes, _ = a.shape
+        w = t[f"{prefix}.gcn.conv.weight"][..., 0].astype(np.float64)   # (K * C, C_in, kt)
+        c = w.shape[0] // n_slices
+        w = w.reshape(n_slices, c, w.shape[1], w.shape[2])
+        # input (tap, node v, channel i) -> output (node u, channel c): sum_k w[k, c, i] A[k, v, u]
+        taps = np.einsum("kcit,kvu->tviuc", w, a).reshape(w.shape[3], -1, nodes * c)
+        bias = np.einsum("kc,kvu->uc", t[f"{prefix}.gcn.conv.bias"].reshape(n_slices, c), a)
+        self.spatial = _folded(taps, bias.reshape(-1), BatchNorm(t, f"{prefix}.tcn.0"), nodes)
 
-    def graph_conv(self, x: np.ndarray) -> np.ndarray:
-        n, c_in, steps, v = x.shape
-        k = self.A.shape[0]
-        g = self.gcn(x.transpose(0, 3, 1, 2).reshape(n * v, c_in, steps))  # temporal conv per node
-        g = g.reshape(n, v, k, -1, steps)                                  # (N, V, K, C, T)
-        c = g.shape[3]
-        g = g.transpose(0, 3, 4, 2, 1).reshape(n * c * steps, k * v)
-        return (g @ self.A.reshape(k * v, v)).reshape(n, c, steps, v)
+        w2 = t[f"{prefix}.tcn.2.weight"].astype(np.float64)   # (O, C, kt, kv)
+        out, _, kt, kv = w2.shape
+        dense = np.zeros((kt, nodes, c, nodes, out))          # (tap, node in, c, node out, o)
+        for j in range(kv):                                   # node offset j - kv // 2
+            for u in range(nodes):
+                v = u + j - kv // 2
+                if 0 <= v < nodes:
+                    dense[:, v, :, u, :] = w2[:, :, :, j].transpose(2, 1, 0)
+        self.temporal = _folded(dense.reshape(kt, nodes * c, nodes * out),
+                                np.tile(t[f"{prefix}.tcn.2.bias"], nodes),
+                                BatchNorm(t, f"{prefix}.tcn.3"), nodes)
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:  # (N, C_in, T, V) -> (N, C, T, V)
-        n, _, steps, v = x.shape
-        h = np.maximum(self.bn0(self.graph_conv(x)), 0)
-        h = self._temporal_conv(h)
-        res = (matmul(x.transpose(0, 2, 3, 1), self.res) + self.res_b).transpose(0, 3, 1, 2)
-        return leaky_relu(self.bn3(h) + self.bn_res(res), 0.01)
+        r = t[f"{prefix}.residual.0.weight"][:, :, 0, 0].T.astype(np.float64)  # (C_in, O)
+        self.residual = _folded(np.kron(np.eye(nodes), r)[None],
+                                np.tile(t[f"{prefix}.residual.0.bias"], nodes),
+                                BatchNorm(t, f"{prefix}.residual.1"), nodes)
+        self.radius = self.spatial.pad + self.temporal.pad   # frames read on either side
 
-    def _temporal_conv(self, h: np.ndarray) -> np.ndarray:
-        """The (kt, kv) conv over (time, node index), zero padded, as kt products.
-
-        Time-major, so each tap's slice is contiguous: no kt-times-larger unfolded copy.
-        """
-        n, c, steps, v = h.shape
-        pt, pv = self.kt // 2, self.kv // 2
-        hp = np.pad(h.transpose(2, 0, 3, 1), ((pt, pt), (0, 0), (pv, pv), (0, 0)))
-        cols = sliding_window_view(hp, self.kv, axis=2)             # (T', N, V, C, kv)
-        cols = cols.reshape(steps + 2 * pt, n * v, c * self.kv)
-        y = cols[:steps].reshape(-1, c * self.kv) @ self.w2[0]
-        for dt in range(1, self.kt):
-            y += cols[dt:dt + steps].reshape(-1, c * self.kv) @ self.w2[dt]
-        y += self.b2
-        return y.reshape(steps, n, v, -1).transpose(1, 3, 0, 2)
+    def __call__(self, x: np.ndarray) -> np.ndarray:  # (B, T, V * C_in) -> (B, T, V * C)
+        h = np.maximum(self.spatial(x), 0)
+        return leaky_relu(self.temporal(h) + self.residual(x), 0.01)
 
 
 class AffectiveEncoder:
+    """(B, T, 27) bone directions -> (B, T, 8): bones graph, body parts graph, two 1-D convs.
+
+    Frames stay time-major, (B, T, features), from input to output: no transposes between
+    stages. The reference's channel orders (BatchNorm1d over c * 9 + bone, parts gathered as
+    channel c * 3 + bone-in-part) become index maps into this layout, applied at load time.
+    """
+
     def __init__(self, t: dict, prefix: str = "aff_encoder"):
         a1, a2 = affective_graphs()
         self.st_gcn1 = STGraphConv(t, f"{prefix}.st_gcn1", a1)
-        self.bn1 = BatchNorm(t, f"{prefix}.batch_norm1")
         self.st_gcn2 = STGraphConv(t, f"{prefix}.st_gcn2", a2)
-        self.bn2 = BatchNorm(t, f"{prefix}.batch_norm2")
-        self.conv3 = conv1d_from(t, f"{prefix}.conv3", padding=2)
-        self.bn3 = BatchNorm(t, f"{prefix}.batch_norm3")
-        self.conv4 = conv1d_from(t, f"{prefix}.conv4", padding=1)
-        self.bn4 = BatchNorm(t, f"{prefix}.batch_norm4")
-        self.parts = np.array(BODY_PARTS).reshape(-1)
-        self._zero_cache = {}   # (T, C, V) -> every block's output for an all-zero input
+        c = self.st_gcn1.spatial.w.shape[1] // 9
+        bones = np.arange(9)
+        # to parts: output feature p * 3C + c * 3 + j is bone BODY_PARTS[p][j], channel c
+        parts = np.array(BODY_PARTS)                                        # (3, 3) bones
+        self.gather = (parts[:, None, :] * c + np.arange(c)[None, :, None]).reshape(-1)
+        bn1 = BatchNorm(t, f"{prefix}.batch_norm1")                         # channel c * 9 + bone
+        order1 = (np.arange(c)[None, :] * 9 + bones[:, None]).reshape(-1)   # at bone * C + c
+        self.bn1_scale = bn1.scale[order1][self.gather]
+        self.bn1_shift = bn1.shift[order1][self.gather]
+        bn2 = BatchNorm(t, f"{prefix}.batch_norm2")                         # channel c * 3 + part
+        order2 = (np.arange(c)[None, :] * 3 + np.arange(3)[:, None]).reshape(-1)
+        self.bn2_scale, self.bn2_shift = bn2.scale[order2], bn2.shift[order2]
+        w3 = t[f"{prefix}.conv3.weight"][:, order2]                         # (O, part * C + c, k)
+        self.conv3 = _folded(w3.transpose(2, 1, 0), t[f"{prefix}.conv3.bias"],
+                             BatchNorm(t, f"{prefix}.batch_norm3"))
+        self.conv4 = _folded(t[f"{prefix}.conv4.weight"].transpose(2, 1, 0),
+                             t[f"{prefix}.conv4.bias"], BatchNorm(t, f"{prefix}.batch_norm4"))
+        # The stages, each with how many frames on either side one output frame reads.
+        self.stages = ((self.st_gcn1, self.st_gcn1.radius), (self._to_parts, 0),
+                       (self.st_gcn2, self.st_gcn2.radius), (self._convs3, self.conv3.pad),
+                       (self._convs4, self.conv4.pad))
+        self._zero_cache = {}   # (T, F) -> every stage's output for an all-zero input
 
-    # The encoder as five blocks, each with the time axis at 2 and a temporal radius (how many
-    # frames on either side one output frame reads): convolutions, BatchNorm and graph mixing.
-    def _block1(self, x):                                          # (B, 3, T, 9) -> (B, C, T, 9)
-        return self.st_gcn1(x)
+    def _to_parts(self, x):           # (B, T, 9 * C) -> BatchNorm1d, gathered: (B, T, 3 * 3C)
+        return x[..., self.gather] * self.bn1_scale + self.bn1_shift
 
-    def _block2(self, x):                                          # -> (B, 3C, T, 3 parts)
-        b, c, steps, _ = x.shape
-        x = self.bn1(x.transpose(0, 1, 3, 2).reshape(b, c * 9, steps))  # channel c*9 + bone
-        x = x.reshape(b, c, 9, steps)[:, :, self.parts]                 # bones in part order
-        return x.reshape(b, c, 3, 3, steps).transpose(0, 1, 3, 4, 2).reshape(b, 3 * c, steps, 3)
+    def _convs3(self, x):             # (B, T, 3 * C) -> (B, T, C)
+        return leaky_relu(self.conv3(x * self.bn2_scale + self.bn2_shift), 0.01)
 
-    def _block3(self, x):
-        return self.st_gcn2(x)                                     # (B, C, T, 3 parts)
-
-    def _block4(self, x):
-        b, c, steps, _ = x.shape
-        x = self.bn2(x.transpose(0, 1, 3, 2).reshape(b, 3 * c, steps))
-        return leaky_relu(self.bn3(self.conv3(x)), 0.01)
-
-    def _block5(self, x):
-        return leaky_relu(self.bn4(self.conv4(x)), 0.01)           # (B, 8, T)
-
-    def _blocks(self):
-        def radius(st):
-            return st.gcn.padding + st.kt // 2
-        return ((self._block1, radius(self.st_gcn1)), (self._block2, 0),
-                (self._block3, radius(self.st_gcn2)), (self._block4, self.conv3.padding),
-                (self._block5, self.conv4.padding))
+    def _convs4(self, x):             # (B, T, C) -> (B, T, 8)
+        return leaky_relu(self.conv4(x), 0.01)
 
     def __call__(self, dir_vec: np.ndarray) -> np.ndarray:  # (B, T, 27) -> (B, T, 8)
-        b, steps, _ = dir_vec.shape
-        x = dir_vec.reshape(b, steps, 9, 3).transpose(0, 3, 1, 2)
-        blocks = self._blocks()
-        moving = np.flatnonzero(np.any(dir_vec != 0, axis=(0, 2)))
-        reach = (moving[-1] if len(moving) else -1) + sum(r for _, r in blocks)
-        if reach >= steps - 1 or not self._symmetric():
-            for block, _ in blocks:
-                x = block(x)
-            return x.transpose(0, 2, 1)
-        return self._from_seed(x, moving[-1] if len(moving) else -1, blocks).transpose(0, 2, 1)
+        x = _f(dir_vec)
+        steps = x.shape[1]
+        moving = np.flatnonzero(np.any(x != 0, axis=(0, 2)))
+        last = moving[-1] if len(moving) else -1
+        if last + sum(r for _, r in self.stages) >= steps - 1:
+            for stage, _ in self.stages:
+                x = stage(x)
+            return x
+        return self._from_seed(x, last)
 
-    def _symmetric(self) -> bool:
-        convs = (self.st_gcn1.gcn, self.st_gcn2.gcn, self.conv3, self.conv4)
-        return all(c.k == 2 * c.padding + 1 and c.dilation == 1 and c.stride == 1
-                   for c in convs) and self.st_gcn1.kt % 2 == 1 and self.st_gcn2.kt % 2 == 1
-
-    def _from_seed(self, x, last: int, blocks):
+    def _from_seed(self, x, last: int):
         """The decoder's input is a few seed frames followed by zeros. An output frame reads
-        only `radius` frames either side per block, so frames beyond the seed's reach are the
-        same as for an all-zero input: those come from a cached zero run, and each block runs
+        only `radius` frames either side per stage, so frames beyond the seed's reach are the
+        same as for an all-zero input: those come from a cached zero run, and each stage runs
         only on the frames the seed reaches plus its radius. The same numbers up to float32
-        rounding (BLAS blocks shorter products differently: < 1e-5), a quarter less work."""
-        b, _, steps, _ = x.shape
-        zero = self._zero_run(steps, x.shape[1], x.shape[3], blocks)
+        rounding (BLAS blocks shorter products differently: < 1e-5), a third less work."""
+        b, steps, _ = x.shape
         cone = last
-        for (block, r), cached in zip(blocks, zero):
+        for (stage, r), cached in zip(self.stages, self._zero_run(steps, x.shape[2])):
             cone += r
-            part = block(x[:, :, :min(steps, cone + r + 1)])[:, :, :cone + 1]
+            part = stage(x[:, :min(steps, cone + r + 1)])[:, :cone + 1]
             x = np.repeat(cached, b, axis=0)
-            x[:, :, :cone + 1] = part
+            x[:, :cone + 1] = part
         return x
 
-    def _zero_run(self, steps: int, channels: int, nodes: int, blocks) -> list:
-        key = (steps, channels, nodes)
-        cache = self._zero_cache
-        if key not in cache:
-            x, outs = np.zeros((1, channels, steps, nodes), F32), []
-            for block, _ in blocks:
-                x = block(x)
+    def _zero_run(self, steps: int, features: int) -> list:
+        key = (steps, features)
+        if key not in self._zero_cache:
+            x, outs = np.zeros((1, steps, features), F32), []
+            for stage, _ in self.stages:
+                x = stage(x)
                 outs.append(x)
-            cache[key] = outs
-        return cache[key]
+            self._zero_cache[key] = outs
+        return self._zero_cache[key]
 
 
 # ------------------------------------------------------------------------- networks

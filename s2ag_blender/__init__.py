@@ -42,6 +42,9 @@ class S2AG_AddonPreferences(bpy.types.AddonPreferences):
         layout.label(text=f"Inference engine: {engine}")
         if engine == "numpy":
             layout.label(text="torch is not importable here; the numpy engine runs the network")
+        from ..model_runtime import blas_kernels
+        if blas_kernels.use_cpu_kernels():   # what register() did (it runs once)
+            layout.label(text=blas_kernels.use_cpu_kernels())
 
 
 def _classes():
@@ -59,10 +62,20 @@ def cli_command(argv) -> int:
     return cli.main(argv)
 
 
+def _use_cpu_blas_kernels() -> None:
+    """Before any worker thread exists: numpy's OpenBLAS may run its slowest kernels here."""
+    from ..model_runtime import blas_kernels
+
+    done = blas_kernels.use_cpu_kernels()
+    if done:
+        print(f"S2AG: {done}")
+
+
 def register():
     global _cli_handle
     from . import properties
 
+    _use_cpu_blas_kernels()
     for cls in _classes():
         bpy.utils.register_class(cls)
     properties.register_props()

@@ -52,6 +52,10 @@ def main(zip_path):
     result["addon_id"] = bpy_layer.ADDON_ID
     result["engine"] = bpy_layer.runtime_engine_name()
     result["top_level_model_runtime_imported"] = "model_runtime" in sys.modules
+    # What enabling did to numpy's BLAS kernels (blas_kernels.use_cpu_kernels at register).
+    blas = importlib.import_module(f"{MODULE}.model_runtime.blas_kernels")
+    result["blas_line"] = blas.use_cpu_kernels()
+    result["blas_core"] = blas.loaded_openblas().core()
     # `blender -c s2ag` is registered on enable; the registered function is the command line.
     result["cli_registered"] = bpy_layer._cli_handle is not None
     result["cli_help_exit"] = bpy_layer.cli_command(["--help"])

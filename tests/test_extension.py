@@ -154,6 +154,18 @@ def test_zip_installs_enables_and_uninstalls_in_bpy(built_zip, tmp_path):
     assert r["engine"] in {"torch", "numpy", "unknown"}, r
     assert r["preferences_labels"][0] == f"Inference engine: {r['engine']}", r
 
+    # Enabling moved numpy's OpenBLAS off its fallback kernels where this CPU allows better
+    # (this test process never switches: it shows what OpenBLAS chose on its own).
+    from model_runtime import blas_kernels
+    here = blas_kernels.loaded_openblas().core()
+    wanted = blas_kernels.core_for_flags(blas_kernels.cpu_flags())
+    if here == blas_kernels.FALLBACK and wanted:
+        assert r["blas_core"] == wanted, r
+        assert f"S2AG: {r['blas_line']}" in proc.stdout and r["blas_line"], log
+        assert r["blas_line"] in r["preferences_labels"], r
+    else:
+        assert r["blas_line"] == "" and r["blas_core"] == here, r
+
     assert r["cli_registered"], r
     assert (r["cli_help_exit"], r["cli_bad_option_exit"]) == (0, 2), r
     assert "usage: s2ag" in proc.stdout, log

@@ -115,10 +115,27 @@ def test_numpy_generator_matches_reference(fx):
     assert _rel(gen.text_encoder(fx["in/text"]), fx["mid/text_encoder"]) <= 1e-5
     aff = gen.aff_encoder(fx["in/pre_seq"][..., :27])
     assert _rel(aff, fx["mid/aff_encoder"]) <= 1e-5
-    assert _rel(gen.aff_encoder.st_gcn1(fx["in/pre_seq"][..., :27].reshape(3, 34, 9, 3)
-                                        .transpose(0, 3, 1, 2)), fx["mid/aff_encoder.st_gcn1"]) <= 1e-5
+    # the engine's frames are time-major, node-major: (B, T, 9 bones * C) for (B, C, T, 9)
+    st_gcn1 = gen.aff_encoder.st_gcn1(fx["in/pre_seq"][..., :27])
+    assert _rel(st_gcn1.reshape(3, 34, 9, -1).transpose(0, 3, 1, 2),
+                fx["mid/aff_encoder.st_gcn1"]) <= 1e-5
     gru_out = gen.gru(fx["mid/gru:input"])
     assert _rel(gru_out, fx["mid/gru"]) <= 1e-5
+
+
+def test_numpy_affective_encoder_on_seed_frames_matches_torch(fx, torch_models):
+    """The decoder's affective input is 4 seed frames, then zeros: the engine computes only the
+    frames the seed reaches and takes the rest from a cached all-zero run. Same as torch's full
+    pass, for seeds of 1 to 4 frames and for an input that moves everywhere."""
+    gen = NumpyGenerator(preset("paper"), _canonical(_params(fx, "param/")))
+    rng = np.random.default_rng(3)
+    for moving in (1, 4, 34):
+        seq = np.zeros((5, 34, 27), np.float32)
+        seq[:, :moving] = rng.standard_normal((5, moving, 27))
+        with torch.no_grad():
+            ref = torch_models[0].aff_encoder(torch.from_numpy(seq)).numpy()
+        assert _rel(gen.aff_encoder(seq), ref) <= 1e-5, moving
+    assert (34, 27) in gen.aff_encoder._zero_cache   # the seed-only inputs took the short path
 
 
 def test_numpy_discriminator_matches_reference(fx):
