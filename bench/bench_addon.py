@@ -177,6 +177,8 @@ def report(args, r: dict, bundled: bool, weights: Path, n_clips: int, spoken: fl
     anim = r["animate"]
     best, median = min(anim), statistics.median(anim)
     print(_env_line(r["env"]))
+    print(f"after enabling the add-on: OpenBLAS core {r['blas_core']}"
+          + (f" ({r['blas_line']})" if r["blas_line"] else " (left as OpenBLAS chose it)"))
     print("machine: a shared 2-core VM (other jobs may run beside this one: expect noise)")
     print("\n".join(_weights_lines(bundled, weights)))
     print(f"speech: {args.seconds:g} s WAV at 16 kHz = {n_clips} public-domain clips "
@@ -286,6 +288,9 @@ def in_bpy(zip_path, weights, wav, txt, k, repeats) -> int:
     k, repeats = int(k), int(repeats)
     r = {"env": _env(bpy)}
     pipeline, r["install"] = _timed(_install, bpy, zip_path)
+    blas = importlib.import_module(f"{MODULE}.model_runtime.blas_kernels")
+    lib = blas.loaded_openblas()
+    r["blas_line"], r["blas_core"] = blas.use_cpu_kernels(), lib.core() if lib else "not found"
     obj = _scene(bpy, REPO, weights, wav, txt, k)
     cache = pipeline.weights_cache
     cache._bundles.clear()   # cold, whatever the panel's callbacks may have read already

@@ -252,15 +252,17 @@ class TimeConv:
         self.w = _f(taps.reshape(k * f, o))                       # row tap * F + f
         self.b = _f(bias)
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, n_out: int | None = None) -> np.ndarray:
+        """(B, T, F) -> (B, n_out, O): the first n_out output frames (default all T)."""
         b, steps, f = x.shape
+        n_out = steps if n_out is None else n_out
         if self.k > 1:
             x = np.pad(x, ((0, 0), (self.pad, self.pad), (0, 0)))
             # (B, T, k, F): copied frame by frame, whole feature rows at a time
             x = sliding_window_view(x, self.k, axis=1).transpose(0, 1, 3, 2)
-        y = x.reshape(b * steps, -1) @ self.w
+        y = x[:, :n_out].reshape(b * n_out, -1) @ self.w
         y += self.b
-        return y.reshape(b, steps, -1)
+        return y.reshape(b, n_out, -1)
 
 
 def _folded(taps: np.ndarray, bias: np.ndarray, bn: BatchNorm, nodes: int = 1) -> TimeConv:
@@ -307,9 +309,11 @@ class STGraphConv:
                                 BatchNorm(t, f"{prefix}.residual.1"), nodes)
         self.radius = self.spatial.pad + self.temporal.pad   # frames read on either side
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:  # (B, T, V * C_in) -> (B, T, V * C)
-        h = np.maximum(self.spatial(x), 0)
-        return leaky_relu(self.temporal(h) + self.residual(x), 0.01)
+    def __call__(self, x: np.ndarray, n_out: int | None = None) -> np.ndarray:
+        """(B, T, V * C_in) -> (B, n_out, V * C): the first n_out frames (default all T)."""
+        n_out = x.shape[1] if n_out is None else n_out
+        h = np.maximum(self.spatial(x, min(x.shape[1], n_out + self.temporal.pad)), 0)
+        return leaky_relu(self.temporal(h, n_out) + self.residual(x[:, :n_out]), 0.01)
 
 
 class AffectiveEncoder:
@@ -347,14 +351,15 @@ class AffectiveEncoder:
                        (self._convs4, self.conv4.pad))
         self._zero_cache = {}   # (T, F) -> every stage's output for an all-zero input
 
-    def _to_parts(self, x):           # (B, T, 9 * C) -> BatchNorm1d, gathered: (B, T, 3 * 3C)
-        return x[..., self.gather] * self.bn1_scale + self.bn1_shift
+    # Each stage maps (B, T, F) to its first n_out frames (default all T).
+    def _to_parts(self, x, n_out=None):    # (B, T, 9 * C) -> BatchNorm1d, gathered: 3 * 3C
+        return x[:, :n_out, self.gather] * self.bn1_scale + self.bn1_shift
 
-    def _convs3(self, x):             # (B, T, 3 * C) -> (B, T, C)
-        return leaky_relu(self.conv3(x * self.bn2_scale + self.bn2_shift), 0.01)
+    def _convs3(self, x, n_out=None):      # 3 * C -> C
+        return leaky_relu(self.conv3(x * self.bn2_scale + self.bn2_shift, n_out), 0.01)
 
-    def _convs4(self, x):             # (B, T, C) -> (B, T, 8)
-        return leaky_relu(self.conv4(x), 0.01)
+    def _convs4(self, x, n_out=None):      # C -> 8
+        return leaky_relu(self.conv4(x, n_out), 0.01)
 
     def __call__(self, dir_vec: np.ndarray) -> np.ndarray:  # (B, T, 27) -> (B, T, 8)
         x = _f(dir_vec)
@@ -370,14 +375,15 @@ class AffectiveEncoder:
     def _from_seed(self, x, last: int):
         """The decoder's input is a few seed frames followed by zeros. An output frame reads
         only `radius` frames either side per stage, so frames beyond the seed's reach are the
-        same as for an all-zero input: those come from a cached zero run, and each stage runs
-        only on the frames the seed reaches plus its radius. The same numbers up to float32
-        rounding (BLAS blocks shorter products differently: < 1e-5), a third less work."""
+        same as for an all-zero input: those come from a cached zero run, and each stage
+        computes only the frames the seed reaches, from those plus its radius. The same
+        numbers up to float32 rounding (BLAS blocks shorter products differently: < 1e-5),
+        half the work."""
         b, steps, _ = x.shape
         cone = last
         for (stage, r), cached in zip(self.stages, self._zero_run(steps, x.shape[2])):
             cone += r
-            part = stage(x[:, :min(steps, cone + r + 1)])[:, :cone + 1]
+            part = stage(x[:, :min(steps, cone + r + 1)], cone + 1)
             x = np.repeat(cached, b, axis=0)
             x[:, :cone + 1] = part
         return x
