@@ -9,7 +9,7 @@ GRU gates pre-scaled) so that inference is a short chain of matrix products.
 from __future__ import annotations
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided, sliding_window_view
 
 from .config import ModelConfig
 from .graph import affective_graphs
@@ -257,9 +257,13 @@ class TimeConv:
         b, steps, f = x.shape
         n_out = steps if n_out is None else n_out
         if self.k > 1:
-            x = np.pad(x, ((0, 0), (self.pad, self.pad), (0, 0)))
-            # (B, T, k, F): copied frame by frame, whole feature rows at a time
-            x = sliding_window_view(x, self.k, axis=1).transpose(0, 1, 3, 2)
+            # Zero-padded frames in one buffer: output frame t reads the k * F numbers from
+            # padded frame t on, one contiguous run, so the unfold below is one plain copy.
+            padded = np.zeros((b, steps + 2 * self.pad, f), F32)
+            padded[:, self.pad:self.pad + steps] = x
+            st = padded.strides
+            x = as_strided(padded, (b, n_out, self.k * f), (st[0], st[1], st[2]),
+                           writeable=False)
         y = x[:, :n_out].reshape(b * n_out, -1) @ self.w
         y += self.b
         return y.reshape(b, n_out, -1)
