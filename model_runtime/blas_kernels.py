@@ -92,11 +92,12 @@ class OpenBLAS:
 
 
 def loaded_openblas(maps: str = "/proc/self/maps") -> OpenBLAS | None:
-    """The OpenBLAS library mapped into this process (Linux), or None."""
+    """The OpenBLAS library mapped into this process (Linux), numpy's first, or None."""
     try:
         with open(maps, encoding="utf-8", errors="replace") as f:
-            paths = sorted({m.group(1) for m in re.finditer(r"(/\S*openblas[^/\s]*\.so[^/\s]*)$",
-                                                            f.read(), re.MULTILINE)})
+            found = {m.group(1) for m in re.finditer(r"(/\S*openblas[^/\s]*\.so[^/\s]*)$",
+                                                     f.read(), re.MULTILINE)}
+            paths = sorted(found, key=lambda p: ("numpy" not in p, p))
     except OSError:
         return None
     for path in paths:
