@@ -22,7 +22,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from model_runtime import audio, backend  # noqa: E402
+from model_runtime import audio, backend, blas_kernels  # noqa: E402
 from model_runtime.align import align_words  # noqa: E402
 from model_runtime.config import preset  # noqa: E402
 from model_runtime.skeleton import TED_MEAN_DIR_VEC  # noqa: E402
@@ -173,7 +173,11 @@ def main():
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--full-memory", action="store_true",
                     help="30 minutes of speech for the paper preset too (slow)")
+    ap.add_argument("--keep-blas-core", action="store_true",
+                    help="leave OpenBLAS's own kernel choice (the add-on mends a fallback)")
     args = ap.parse_args()
+    if not args.keep_blas_core:   # as the add-on does when it is enabled
+        print(blas_kernels.use_cpu_kernels() or "OpenBLAS kernels: left as OpenBLAS chose them")
     print(environment())
     synthesis_table(args.repeats)
     if not args.skip_training:
