@@ -165,8 +165,15 @@ class Vocab:
                 f"a stored vocabulary must start with {list(cls.SPECIAL_TOKENS)}, "
                 f"got {items[:4]!r}"
             )
-        vocab = cls(items[4:])
-        if len(vocab) != len(items):
+        words = items[4:]
+        bad = next((w for w in words if not isinstance(w, str) or not w
+                    or w in cls.SPECIAL_TOKENS), None)
+        if bad is not None:
+            cls().add(bad)   # raises add's message about this word
+        vocab = cls()
+        # one dict build, not 20,000 add() calls: the add-on rebuilds it on every run
+        vocab._words, vocab._index = items, {w: i for i, w in enumerate(words, 4)}
+        if len(vocab._index) != len(words):
             raise S2AGInputError("the stored vocabulary lists a word twice")
         return vocab
 

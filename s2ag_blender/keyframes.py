@@ -107,19 +107,21 @@ def _evaluated(obj, names) -> dict[str, np.ndarray]:
 
 
 def _rotation_of(m4: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(m4[:3, :3])   # drop scale (Rigify's copy-scale helpers)
+    """The rotation part of (..., 4, 4) matrices, scale dropped (Rigify's copy-scale helpers)."""
+    u, _, vt = np.linalg.svd(m4[..., :3, :3])
     return u @ vt
 
 
-def _follow_weight(turn_a: np.ndarray, turn_b: np.ndarray) -> float:
-    """How much of a's test turn b took over: 1 rigid child, 0.5 half-followed, 0 none."""
-    qa, qb = retarget.quat_from_matrix(turn_a), retarget.quat_from_matrix(turn_b)
-    angle_a = 2 * np.arctan2(np.linalg.norm(qa[1:]), qa[0])
-    angle_b = 2 * np.arctan2(np.linalg.norm(qb[1:]), qb[0])
-    if angle_b < 1e-4:
-        return 0.0
-    along = float(np.dot(qa[1:] / np.linalg.norm(qa[1:]), qb[1:] / np.linalg.norm(qb[1:])))
-    return float(np.clip(angle_b * along / angle_a, 0.0, 1.0))
+def _follow_weights(turn_a: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """How much of a's test turn (3, 3) each bone's turn (N, 3, 3) took over: 1 for a rigid
+    child, 0.5 half-followed, 0 none."""
+    q = retarget.quat_from_matrix(np.concatenate([turn_a[None], turns]))
+    sin = np.linalg.norm(q[:, 1:], axis=-1)
+    angle = 2 * np.arctan2(sin, q[:, 0])
+    axis = q[:, 1:] / np.maximum(sin, 1e-300)[:, None]
+    along = axis[1:] @ axis[0]
+    weight = np.clip(angle[1:] * along / angle[0], 0.0, 1.0)
+    return np.where(angle[1:] < 1e-4, 0.0, weight)
 
 
 def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
@@ -146,16 +148,17 @@ def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
     weights = {}
     try:
         before = _evaluated(obj, bones)
-        rot0 = {b: _rotation_of(m) for b, m in before.items()}
-        for a in bones:
+        rot0 = dict(zip(bones, _rotation_of(np.stack([before[b] for b in bones]))))
+        rot0_t = np.stack([rot0[b].T for b in bones])
+        for k, a in enumerate(bones):
             pb = obj.pose.bones[a]
             pb.matrix_basis = pb.matrix_basis @ turn
             after = _evaluated(obj, bones)
             _restore_pose_values(pb, saved[a])
-            turns = {b: _rotation_of(after[b]) @ rot0[b].T for b in bones}
-            for b in bones:
+            turns = _rotation_of(np.stack([after[b] for b in bones])) @ rot0_t
+            for b, w in zip(bones, _follow_weights(turns[k], turns)):
                 if b != a:
-                    weights[b, a] = _follow_weight(turns[a], turns[b])
+                    weights[b, a] = float(w)
     finally:
         for b, values in saved.items():
             _restore_pose_values(obj.pose.bones[b], values)
