@@ -4,9 +4,9 @@
 OpenBLAS picks its kernels when it loads, from the CPU's model number. Releases before 0.3.25
 do not know some newer Intel models (Emerald Rapids, model 207, among them) and fall back to
 their "Prescott" SSE3 kernels (OpenBLAS issue 4267, fixed by pull request 4268). numpy 1.26's
-wheels, which Blender 4.2-5.0 and bpy 5.0.1 use, carry OpenBLAS 0.3.23, so on such a machine
-every float32 product runs at a fifth of the speed the CPU allows: the numpy engine is mostly
-small products.
+wheels (bpy 5.0.1 from pip runs on them) carry OpenBLAS 0.3.23, so on such a machine every
+float32 product runs at a fifth of the speed the CPU allows: the numpy engine is mostly small
+products. A numpy without OpenBLAS, or with one that chose well, is left as it is.
 
 `use_cpu_kernels()` re-runs OpenBLAS's own selection (its exported gotoblas_dynamic_quit and
 gotoblas_dynamic_init, the code it runs at load time) with OPENBLAS_CORETYPE naming the
