@@ -10,13 +10,15 @@ products. A numpy without OpenBLAS, or with one that chose well, is left as it i
 
 `use_cpu_kernels()` re-runs OpenBLAS's own selection (its exported gotoblas_dynamic_quit and
 gotoblas_dynamic_init, the code it runs at load time) with OPENBLAS_CORETYPE naming the
-kernels the CPU's flags allow, then checks a product against numpy's own loops and goes back
+kernels the CPU's flags allow, then checks products against numpy's own loops and goes back
 to Prescott if anything is off. It does nothing unless all of these hold: Linux (the flags
 come from /proc/cpuinfo), an OpenBLAS built with runtime selection, its core is "Prescott",
-the user has not set OPENBLAS_CORETYPE, S2AG_KEEP_BLAS_CORE is unset, and the CPU has AVX2
-and FMA (Haswell kernels) or AVX-512 (SkylakeX kernels). Call it once, from the main thread,
-before any other thread runs BLAS (the add-on's register()): while OpenBLAS re-selects,
-a BLAS call in another thread would find no kernels.
+the user has not set OPENBLAS_CORETYPE, S2AG_KEEP_BLAS_CORE is unset (or "0"), the CPU has
+AVX2 and FMA (Haswell kernels) or AVX-512 (SkylakeX kernels), and no other Python thread is
+running: while OpenBLAS re-selects, a BLAS call in another thread would find no kernels and
+crash. The add-on calls it from register(), on the main thread; when other threads are
+running then (an add-on enabled mid-session next to another add-on's worker), it says so and
+tries again at the next call.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import ctypes
 import os
 import re
 import sys
+import threading
 
 import numpy as np
 
@@ -33,7 +36,9 @@ SKYLAKEX_FLAGS = {"avx512f", "avx512dq", "avx512cd", "avx512bw", "avx512vl"}
 HASWELL_FLAGS = {"avx2", "fma"}
 OPT_OUT = "S2AG_KEEP_BLAS_CORE"
 
-_done: str | None = None   # what the first call did: the selection runs once per process
+_done: str | None = None   # what the switch did: it runs once per process
+_last = ""                 # the last call's line, for status displays
+_lock = threading.Lock()
 
 
 def core_for_flags(flags) -> str | None:
@@ -95,11 +100,13 @@ def loaded_openblas(maps: str = "/proc/self/maps") -> OpenBLAS | None:
     """The OpenBLAS library mapped into this process (Linux), numpy's first, or None."""
     try:
         with open(maps, encoding="utf-8", errors="replace") as f:
-            found = {m.group(1) for m in re.finditer(r"(/\S*openblas[^/\s]*\.so[^/\s]*)$",
-                                                     f.read(), re.MULTILINE)}
-            paths = sorted(found, key=lambda p: ("numpy" not in p, p))
+            # address perms offset dev inode path: the path is the rest (it may hold spaces)
+            mapped = {fields[5] for fields in (line.rstrip("\n").split(maxsplit=5) for line in f)
+                      if len(fields) == 6}
     except OSError:
         return None
+    found = [p for p in mapped if re.search(r"openblas[^/]*\.so[^/]*$", p)]
+    paths = sorted(found, key=lambda p: ("numpy" not in p, p))
     for path in paths:
         try:
             return OpenBLAS(path)
@@ -108,40 +115,64 @@ def loaded_openblas(maps: str = "/proc/self/maps") -> OpenBLAS | None:
     return None
 
 
-def _products_agree() -> bool:
-    """A float32 product through BLAS against the same product in float64 (numpy's loops)."""
+def products_agree() -> bool:
+    """float32 and float64 products through BLAS (matrix-matrix and matrix-vector) against
+    the same products by numpy's own loops (einsum), in float64."""
     rng = np.random.default_rng(0)
-    a = rng.standard_normal((67, 131)).astype(np.float32)
-    b = rng.standard_normal((131, 45)).astype(np.float32)
-    exact = np.einsum("ij,jk->ik", a.astype(np.float64), b.astype(np.float64))
-    return bool(np.allclose(a @ b, exact, rtol=1e-4, atol=1e-4)
-                and np.allclose(a[:1] @ b, exact[:1], rtol=1e-4, atol=1e-4))
+    a, b = rng.standard_normal((67, 131)), rng.standard_normal((131, 45))
+    exact = np.einsum("ij,jk->ik", a, b)
+    a32, b32 = a.astype(np.float32), b.astype(np.float32)
+    exact32 = np.einsum("ij,jk->ik", a32.astype(np.float64), b32.astype(np.float64))
+    return bool(np.allclose(a32 @ b32, exact32, rtol=1e-4, atol=1e-4)
+                and np.allclose(a32[:1] @ b32, exact32[:1], rtol=1e-4, atol=1e-4)
+                and np.allclose(a @ b, exact, rtol=1e-12, atol=1e-12)
+                and np.allclose(a[:1] @ b, exact[:1], rtol=1e-12, atol=1e-12))
 
 
 def use_cpu_kernels() -> str:
     """Switch OpenBLAS from its fallback kernels to the CPU's (see the module docstring).
 
-    Returns what happened, in one line ("" when there was nothing to do). Runs once per
-    process; later calls return the first call's line.
+    Returns what happened, in one line ("" when there was nothing to do). The switch runs
+    once per process; later calls return its line. Skipped while other Python threads run
+    (the line says so), and tried again at the next call.
     """
-    global _done
-    if _done is None:
-        _done = _switch()
-    return _done
+    global _done, _last
+    with _lock:
+        if _done is None:
+            blas, wanted = _needed()
+            if blas is None:
+                _done = ""
+            elif threading.active_count() > 1:
+                _last = (f"OpenBLAS runs its {FALLBACK} kernels on this CPU; S2AG left them "
+                         "because other Python threads are running: restart Blender with S2AG "
+                         f"enabled for its {wanted} kernels")
+                return _last
+            else:
+                _done = _switch(blas, wanted)
+        _last = _done
+        return _done
 
 
-def _switch() -> str:
+def last_line() -> str:
+    """What the last `use_cpu_kernels()` call said ("" before any), without trying again."""
+    return _last
+
+
+def _needed() -> tuple[OpenBLAS | None, str | None]:
+    """(numpy's OpenBLAS, the kernels to switch it to), or (None, None): nothing to do."""
     if not sys.platform.startswith("linux") or os.environ.get("OPENBLAS_CORETYPE") \
-            or os.environ.get(OPT_OUT):
-        return ""
+            or os.environ.get(OPT_OUT, "0") != "0":
+        return None, None
     blas = loaded_openblas()
     if blas is None or not blas.can_reselect or blas.core() != FALLBACK:
-        return ""
+        return None, None
     wanted = core_for_flags(cpu_flags())
-    if wanted is None:
-        return ""
+    return (blas, wanted) if wanted else (None, None)
+
+
+def _switch(blas: OpenBLAS, wanted: str) -> str:
     got = blas.select(wanted)
-    if got.lower() == wanted.lower() and _products_agree():
+    if got.lower() == wanted.lower() and products_agree():
         return (f"OpenBLAS did not recognise this CPU and used its {FALLBACK} kernels; it now "
                 f"uses its {got} kernels (set {OPT_OUT}=1 to keep {FALLBACK})")
     blas.select(FALLBACK)

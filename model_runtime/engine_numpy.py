@@ -256,6 +256,8 @@ class TimeConv:
         """(B, T, F) -> (B, n_out, O): the first n_out output frames (default all T)."""
         b, steps, f = x.shape
         n_out = steps if n_out is None else n_out
+        if not 0 < n_out <= steps:   # the strided unfold below must stay inside each sample
+            raise ValueError(f"TimeConv: {n_out} output frames asked from {steps}")
         if self.k > 1:
             # Zero-padded frames in one buffer: output frame t reads the k * F numbers from
             # padded frame t on, one contiguous run, so the unfold below is one plain copy.

@@ -70,7 +70,10 @@ def norm(v: np.ndarray) -> np.ndarray:
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3) x (..., 3) -> (..., 3) float64."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape[-1:] != (3,) or b.shape[-1:] != (3,):
+        raise ValueError(f"cross products need 3-vectors; got shapes {a.shape} and {b.shape}")
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
         np.multiply(a[..., i], b[..., j], out=out[..., k])

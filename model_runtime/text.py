@@ -166,10 +166,9 @@ class Vocab:
                 f"got {items[:4]!r}"
             )
         words = items[4:]
-        bad = next((w for w in words if not isinstance(w, str) or not w
-                    or w in cls.SPECIAL_TOKENS), None)
-        if bad is not None:
-            cls().add(bad)   # raises add's message about this word
+        for w in words:
+            if not isinstance(w, str) or not w or w in cls.SPECIAL_TOKENS:
+                cls().add(w)   # raises add's message about this word
         vocab = cls()
         # one dict build, not 20,000 add() calls: the add-on rebuilds it on every run
         vocab._words, vocab._index = items, {w: i for i, w in enumerate(words, 4)}

@@ -43,8 +43,8 @@ class S2AG_AddonPreferences(bpy.types.AddonPreferences):
         if engine == "numpy":
             layout.label(text="torch is not importable here; the numpy engine runs the network")
         from ..model_runtime import blas_kernels
-        if blas_kernels.use_cpu_kernels():   # what register() did (it runs once)
-            layout.label(text=blas_kernels.use_cpu_kernels())
+        if blas_kernels.last_line():   # what register() did to numpy's BLAS kernels
+            layout.label(text=blas_kernels.last_line())
 
 
 def _classes():

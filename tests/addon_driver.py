@@ -290,8 +290,17 @@ def modal_path(bpy, r):
     cls = ops.S2AG_OT_animate
     methods = {k: v for k, v in vars(cls).items() if isinstance(v, types.FunctionType)}
     state = bpy.context.window_manager.s2ag_job
+    # Every status the operator sets, in order: a poll may drain several worker messages.
+    set_statuses = []
+    original_set_state = ops._set_state
+
+    def recording_set_state(context, running, progress, status):
+        set_statuses.append(status)
+        original_set_state(context, running, progress, status)
+    ops._set_state = recording_set_state
     out = {}
     for case in ("finish", "escape"):
+        set_statuses.clear()
         reports = []
         op = type("AnimateProxy", (), methods)()
         op.report = lambda kind, msg, reports=reports: reports.append([min(kind), msg])
@@ -313,8 +322,10 @@ def modal_path(bpy, r):
         out[case] = {"result": sorted(result), "reports": reports,
                      "new": len([a for a in bpy.data.actions if a.name not in before]),
                      "statuses": sorted({s for _, s in seen}),
+                     "set_statuses": list(set_statuses),
                      "running_after": state.running, "worker_left": "worker" in ops._running,
                      "passes_other_events": passes}
+    ops._set_state = original_set_state
     r["modal"] = out
 
 

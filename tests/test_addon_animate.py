@@ -7,7 +7,6 @@ chosen as the weights file, as a user would choose one in the panel.
 """
 
 import math
-import re
 from pathlib import Path
 
 import pytest
@@ -222,8 +221,9 @@ def test_modal_loop_polls_the_worker_shows_progress_and_cancels_on_escape(run):
     done, escape = r["modal"]["finish"], r["modal"]["escape"]
     assert done["result"] == ["FINISHED"] and done["new"] == 8
     assert done["passes_other_events"] == ["PASS_THROUGH"]
-    # the panel's status followed the worker (the 20 ms polls may miss a window or two)
-    assert any(re.fullmatch(r"Generating: window [1-4] of 4", s) for s in done["statuses"])
+    # the panel's status followed the worker window by window (each status set, in order)
+    progress = [s for s in done["set_statuses"] if s.startswith("Generating: window")]
+    assert progress == [f"Generating: window {i} of 4" for i in range(1, 5)], done
     assert done["reports"][0][0] == "INFO"
     assert escape["result"] == ["CANCELLED"] and escape["new"] == 0
     assert "Cancelling..." in escape["statuses"]

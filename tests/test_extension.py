@@ -157,9 +157,10 @@ def test_zip_installs_enables_and_uninstalls_in_bpy(built_zip, tmp_path):
     # Enabling moved numpy's OpenBLAS off its fallback kernels where this CPU allows better
     # (this test process never switches: it shows what OpenBLAS chose on its own).
     from model_runtime import blas_kernels
-    here = blas_kernels.loaded_openblas().core()
+    lib = blas_kernels.loaded_openblas()
+    here = lib.core() if lib else None
     wanted = blas_kernels.core_for_flags(blas_kernels.cpu_flags())
-    if here == blas_kernels.FALLBACK and wanted:
+    if here == blas_kernels.FALLBACK and wanted and lib.can_reselect:
         assert r["blas_core"] == wanted, r
         assert f"S2AG: {r['blas_line']}" in proc.stdout and r["blas_line"], log
         assert r["blas_line"] in r["preferences_labels"], r

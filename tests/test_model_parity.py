@@ -126,12 +126,14 @@ def test_numpy_generator_matches_reference(fx):
 def test_numpy_affective_encoder_on_seed_frames_matches_torch(fx, torch_models):
     """The decoder's affective input is 4 seed frames, then zeros: the engine computes only the
     frames the seed reaches and takes the rest from a cached all-zero run. Same as torch's full
-    pass, for seeds of 1 to 4 frames and for an input that moves everywhere."""
+    pass, for seeds of 1 and 4 frames, the longest seed that still takes the short path (14
+    frames: its reach, 13 + 19, ends one frame before the window's end), the first that does
+    not, and an input that moves everywhere; batches of 1 and 5."""
     gen = NumpyGenerator(preset("paper"), _canonical(_params(fx, "param/")))
     rng = np.random.default_rng(3)
-    for moving in (1, 4, 34):
-        seq = np.zeros((5, 34, 27), np.float32)
-        seq[:, :moving] = rng.standard_normal((5, moving, 27))
+    for batch, moving in ((5, 1), (1, 4), (5, 4), (5, 14), (1, 15), (5, 34)):
+        seq = np.zeros((batch, 34, 27), np.float32)
+        seq[:, :moving] = rng.standard_normal((batch, moving, 27))
         with torch.no_grad():
             ref = torch_models[0].aff_encoder(torch.from_numpy(seq)).numpy()
         assert _rel(gen.aff_encoder(seq), ref) <= 1e-5, moving
