@@ -161,7 +161,7 @@ def last_line() -> str:
 def _needed() -> tuple[OpenBLAS | None, str | None]:
     """(numpy's OpenBLAS, the kernels to switch it to), or (None, None): nothing to do."""
     if not sys.platform.startswith("linux") or os.environ.get("OPENBLAS_CORETYPE") \
-            or os.environ.get(OPT_OUT, "0") != "0":
+            or os.environ.get(OPT_OUT, "") not in ("", "0"):
         return None, None
     blas = loaded_openblas()
     if blas is None or not blas.can_reselect or blas.core() != FALLBACK:
