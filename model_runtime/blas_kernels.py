@@ -16,9 +16,9 @@ come from /proc/cpuinfo), an OpenBLAS built with runtime selection, its core is 
 the user has not set OPENBLAS_CORETYPE, S2AG_KEEP_BLAS_CORE is unset (or "0"), the CPU has
 AVX2 and FMA (Haswell kernels) or AVX-512 (SkylakeX kernels), and no other Python thread is
 running: while OpenBLAS re-selects, a BLAS call in another thread would find no kernels and
-crash. The add-on calls it from register(), on the main thread; when other threads are
-running then (an add-on enabled mid-session next to another add-on's worker), it says so and
-tries again at the next call.
+crash. The add-on calls it from register() and again before each Animate (both on the main
+thread, with no worker of its own running); when other threads are running (an add-on's
+worker, say), it says so and tries again at the next call.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..model_runtime import backend, bvh, retarget, skeleton, subtitles
+from ..model_runtime import backend, blas_kernels, bvh, retarget, skeleton, subtitles
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import Request, generate
@@ -102,6 +102,9 @@ def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
 
 def prepare(context) -> Job:
     """Read and check everything on the main thread; raises S2AGInputError, changes nothing."""
+    # Before any worker starts: a BLAS kernel switch that register() had to leave (other
+    # Python threads were running then) goes ahead now if it can; a no-op once done.
+    blas_kernels.use_cpu_kernels()
     scene = context.scene
     settings = scene.s2ag
     obj = rig.target_armature(context, settings)
