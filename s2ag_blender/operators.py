@@ -74,9 +74,9 @@ class S2AG_OT_animate(bpy.types.Operator):
         self.report({'ERROR'}, message)
         return {'CANCELLED'}
 
-    def _finish(self, context, job, motion) -> set:
+    def _finish(self, context, job, motion, solved=None) -> set:
         try:
-            written = pipeline.write(context, job, motion)
+            written = pipeline.write(context, job, motion, solved)
         except S2AGInputError as exc:
             return self._fail(context, str(exc))
         except Exception as exc:  # a bug: the takes were removed again; say what happened
@@ -127,7 +127,7 @@ class S2AG_OT_animate(bpy.types.Operator):
         """Start the worker and the timer that polls it (the modal loop's set-up)."""
         self._job = job
         self._worker = Worker(lambda progress, cancelled:
-                              pipeline.run(job, progress, cancelled)).start()
+                              pipeline.run_and_solve(job, progress, cancelled)).start()
         _running["worker"] = self._worker
         self._timer = context.window_manager.event_timer_add(TIMER_S, window=context.window)
         _set_state(context, True, 0.0, "Generating...")
@@ -147,7 +147,7 @@ class S2AG_OT_animate(bpy.types.Operator):
                            _progress_text(message[1], message[2]))
             elif kind == 'done':
                 self._stop(context)
-                return self._finish(context, self._job, message[1])
+                return self._finish(context, self._job, *message[1])   # motion, solved takes
             elif kind == 'error':
                 self._stop(context)
                 return self._fail(context, message[1])

@@ -3,6 +3,7 @@
 
     prepare(context)        main thread: read and check every input -> Job (nothing changes)
     run(job, ...)           any thread, no bpy: speech + text -> Motion
+    solved_takes(job, m)    any thread, no bpy: Motion -> each take's keys (run_and_solve: both)
     write(context, job, m)  main thread: K takes as actions; on failure the file is restored
 """
 
@@ -198,38 +199,54 @@ class _Snapshot:
             row.slot, row.bone = slot, bone
 
 
-def write(context, job: Job, motion: Motion) -> list:
-    """Write all K takes, assign the chosen one; all or nothing."""
+def solved_takes(job: Job, motion: Motion):
+    """(take name, {bone: (N, 4) float32 keys at the scene rate}) for each take; bpy-free.
+
+    Takes are solved in groups: one vectorised pass for short speech, bounded working memory
+    for long speech. Solved at the scene's own frames: interpolating child-bone quaternions
+    between 15 fps keys drifts from the generated directions on fast swings; directions
+    resample cleanly.
+    """
+    directions = shaped_motion(job, motion)
+    rate = job.fps[0] / job.fps[1]
+    scene_frames = len(directions[0]) * rate / MODEL_FPS
+    group = max(1, int(RETARGET_FRAMES // max(scene_frames, 1.0)))
+    for first in range(0, len(job.take_names), group):
+        part = directions[first:first + group]
+        turns = retarget.retarget_ted(job.probed, job.mapping,
+                                      part.reshape(part.shape[:2] + (27,)), None,
+                                      job.frame, MODEL_FPS, rate)
+        quats = retarget.compose_on_current(job.base_quats, turns)
+        for i, name in enumerate(job.take_names[first:first + group]):
+            yield name, {bone: q[i] for bone, q in quats.items()}
+
+
+def run_and_solve(job: Job, progress=None, cancelled=None):
+    """`run`, then every take solved: the modal operator's worker does both, so the main
+    thread is left only Blender's own key writing. (Motion, solved takes), or None."""
+    motion = run(job, progress=progress, cancelled=cancelled)
+    if motion is None or (cancelled is not None and cancelled()):
+        return None
+    return motion, list(solved_takes(job, motion))
+
+
+def write(context, job: Job, motion: Motion, solved=None) -> list:
+    """Write all K takes, assign the chosen one; all or nothing. `solved`: the takes from
+    `run_and_solve`; without it they are solved here, a group at a time."""
     obj = bpy.data.objects.get(job.obj_name)
     if obj is None or obj.type != 'ARMATURE':
         raise S2AGInputError(f"the armature '{job.obj_name}' was removed or renamed while the "
                              "motion was generated; run Animate again")
-    directions = shaped_motion(job, motion)
     # Rigify limbs default to IK: key their switches to FK so the keyed FK controls move.
     switches = keyframes.rigify_fk_switches(obj, job.mapping.values())
     settings = context.scene.s2ag
     snapshot = _Snapshot(obj, settings)
     written = []
     rate = job.fps[0] / job.fps[1]
-    # Takes are solved in groups: one vectorised pass for short speech, bounded working
-    # memory for long speech.
-    scene_frames = len(directions[0]) * rate / MODEL_FPS
-    group = max(1, int(RETARGET_FRAMES // max(scene_frames, 1.0)))
     try:
-        for first in range(0, len(job.take_names), group):
-            # Solved at the scene's own frames: interpolating child-bone quaternions between
-            # 15 fps keys drifts from the generated directions on fast swings; directions
-            # resample cleanly.
-            part = directions[first:first + group]
-            turns = retarget.retarget_ted(job.probed, job.mapping,
-                                          part.reshape(part.shape[:2] + (27,)), None,
-                                          job.frame, MODEL_FPS, rate)
-            quats = retarget.compose_on_current(job.base_quats, turns)
-            for i, name in enumerate(job.take_names[first:first + group]):
-                take = {bone: q[i] for bone, q in quats.items()}
-                written.append(keyframes.write_take(obj, name, take, job.frame_start,
-                                                    *job.fps, src_fps=rate, nla=job.nla,
-                                                    constants=switches))
+        for name, take in (solved_takes(job, motion) if solved is None else solved):
+            written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
+                                                src_fps=rate, nla=job.nla, constants=switches))
         takes.record_batch(settings, obj, written)
         if job.detected_mapping:
             rig.fill_settings(settings, job.detected_mapping)

@@ -14,6 +14,7 @@ import importlib
 import json
 import math
 import os
+import re
 import sys
 import wave
 
@@ -45,6 +46,24 @@ def _fcurves(action, obj):
     slot = action.slots[0]
     bag = anim_utils.action_get_channelbag_for_slot(action, slot)
     return [(fc.data_path, fc.array_index, len(fc.keyframe_points)) for fc in bag.fcurves]
+
+
+def _key_difference(action, expected: dict) -> float:
+    """Largest difference between an action's quaternion keys and expected {bone: (N, 4)}."""
+    from bpy_extras import anim_utils
+    bag = anim_utils.action_get_channelbag_for_slot(action, action.slots[0])
+    worst, seen = 0.0, 0
+    for fc in bag.fcurves:
+        if not fc.data_path.endswith(".rotation_quaternion"):
+            continue
+        bone = fc.data_path.split('"')[1]
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        want = np.asarray(expected[bone])[:, fc.array_index]
+        worst = max(worst, float(np.abs(co[1::2] - want).max())) if len(co) // 2 == len(want) \
+            else float("inf")
+        seen += 1
+    return worst if seen == 4 * len(expected) else float("inf")
 
 
 def _bone_dirs(obj, names):
@@ -287,7 +306,11 @@ def modal_path(bpy, r):
     import time
     import types
     ops = importlib.import_module(f"{MODULE}.s2ag_blender.operators")
+    pipeline = importlib.import_module(f"{MODULE}.s2ag_blender.pipeline")
     cls = ops.S2AG_OT_animate
+    # The keys the synchronous path solves for the same inputs (the worker solves them too).
+    job = pipeline.prepare(bpy.context)
+    expected = dict(pipeline.solved_takes(job, pipeline.run(job)))
     methods = {k: v for k, v in vars(cls).items() if isinstance(v, types.FunctionType)}
     state = bpy.context.window_manager.s2ag_job
     # Every status the operator sets, in order: a poll may drain several worker messages.
@@ -319,8 +342,14 @@ def modal_path(bpy, r):
             time.sleep(0.02)
             result = op.modal(bpy.context, _Event('TIMER'))
             seen.append((state.running, state.status))
-        out[case] = {"result": sorted(result), "reports": reports,
-                     "new": len([a for a in bpy.data.actions if a.name not in before]),
+        new = [a for a in bpy.data.actions if a.name not in before]
+        # a take named like an earlier one got Blender's ".001"-style suffix
+        take_of = {a.name: re.sub(r"\.\d{3}$", "", a.name) for a in new}
+        out[case] = {"result": sorted(result), "reports": reports, "new": len(new),
+                     "keys_vs_sync": max((_key_difference(a, expected[take_of[a.name]])
+                                          for a in new if take_of[a.name] in expected),
+                                         default=None),
+                     "keyed_takes_checked": sum(take_of[a.name] in expected for a in new),
                      "statuses": sorted({s for _, s in seen}),
                      "set_statuses": list(set_statuses),
                      "running_after": state.running, "worker_left": "worker" in ops._running,

@@ -220,6 +220,8 @@ def test_modal_loop_polls_the_worker_shows_progress_and_cancels_on_escape(run):
     r, _ = run
     done, escape = r["modal"]["finish"], r["modal"]["escape"]
     assert done["result"] == ["FINISHED"] and done["new"] == 8
+    # the worker solved the takes; their keys equal the synchronous path's for the same inputs
+    assert done["keyed_takes_checked"] == 8 and done["keys_vs_sync"] < 1e-6, done
     assert done["passes_other_events"] == ["PASS_THROUGH"]
     # the panel's status followed the worker window by window (each status set, in order)
     progress = [s for s in done["set_statuses"] if s.startswith("Generating: window")]
