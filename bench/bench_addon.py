@@ -289,8 +289,7 @@ def in_bpy(zip_path, weights, wav, txt, k, repeats) -> int:
     r = {"env": _env(bpy)}
     pipeline, r["install"] = _timed(_install, bpy, zip_path)
     blas = importlib.import_module(f"{MODULE}.model_runtime.blas_kernels")
-    lib = blas.loaded_openblas()
-    r["blas_line"], r["blas_core"] = blas.use_cpu_kernels(), lib.core() if lib else "not found"
+    r["blas_line"], r["blas_core"] = blas.last_line(), blas.current_core() or "not found"
     obj = _scene(bpy, REPO, weights, wav, txt, k)
     cache = pipeline.weights_cache
     cache._bundles.clear()   # cold, whatever the panel's callbacks may have read already

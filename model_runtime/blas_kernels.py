@@ -115,6 +115,12 @@ def loaded_openblas(maps: str = "/proc/self/maps") -> OpenBLAS | None:
     return None
 
 
+def current_core() -> str | None:
+    """The kernels numpy's OpenBLAS runs now ("SkylakeX", "Prescott", ...); None without one."""
+    blas = loaded_openblas()
+    return blas.core() if blas else None
+
+
 def products_agree() -> bool:
     """float32 and float64 products through BLAS (matrix-matrix and matrix-vector) against
     the same products by numpy's own loops (einsum), in float64."""

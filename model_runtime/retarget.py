@@ -527,7 +527,7 @@ def world_directions(rig: RigRest, local_quats: Mapping | None = None,
         delta[i] = qmul(rig.parent_delta(i, delta, ident), qmul(qmul(qr, local), qconj(qr)))
     for i in wanted:
         d = qrotate(delta[i], rig.rest[i, :3, 1]) @ m3.T
-        out[rig.names[i]] = np.broadcast_to(d / np.linalg.norm(d, axis=-1, keepdims=True),
+        out[rig.names[i]] = np.broadcast_to(d / norm(d),
                                             lead + (3,)).copy()
     return out
 

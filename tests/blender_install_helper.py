@@ -54,9 +54,7 @@ def main(zip_path):
     result["top_level_model_runtime_imported"] = "model_runtime" in sys.modules
     # What enabling did to numpy's BLAS kernels (blas_kernels.use_cpu_kernels at register).
     blas = importlib.import_module(f"{MODULE}.model_runtime.blas_kernels")
-    result["blas_line"] = blas.last_line()
-    lib = blas.loaded_openblas()
-    result["blas_core"] = lib.core() if lib else None
+    result["blas_line"], result["blas_core"] = blas.last_line(), blas.current_core()
     # `blender -c s2ag` is registered on enable; the registered function is the command line.
     result["cli_registered"] = bpy_layer._cli_handle is not None
     result["cli_help_exit"] = bpy_layer.cli_command(["--help"])

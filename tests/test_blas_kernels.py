@@ -27,20 +27,19 @@ from model_runtime import blas_kernels
 mode = sys.argv[2]
 if mode in ("unset", "thread"):   # loaded on Prescott; the call sees no user choice
     del os.environ["OPENBLAS_CORETYPE"]
-blas = blas_kernels.loaded_openblas()
-out = {"before": blas.core() if blas else None}
+out = {"before": blas_kernels.current_core()}
 if mode == "thread":  # another Python thread is alive: no switch yet, then one once it ends
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
     out["with_thread"] = blas_kernels.use_cpu_kernels()
-    out["core_with_thread"] = blas.core() if blas else None
+    out["core_with_thread"] = blas_kernels.current_core()
     stop.set()
     other.join()
 out["line"] = blas_kernels.use_cpu_kernels()
 out["again"] = blas_kernels.use_cpu_kernels()
 out["last_line"] = blas_kernels.last_line()
-out["core"] = blas.core() if blas else None
+out["core"] = blas_kernels.current_core()
 out["products_agree"] = blas_kernels.products_agree()
 if len(sys.argv) > 3:   # the numpy engine on the parity fixture, under the kernels now in use
     from model_runtime.config import preset, tcn_aliases
