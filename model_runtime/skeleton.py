@@ -126,3 +126,12 @@ def mirror_dir_vec(dir_vec: np.ndarray) -> np.ndarray:
     out = d[..., list(MIRROR_BONES), :].copy()
     out[..., 0] *= -1.0
     return out.reshape(np.shape(dir_vec))
+
+
+def spine_lean_ok(joints: np.ndarray) -> bool:
+    """The reference's MotionPreprocessor spine check on (F, 10, 3) TED-frame joints: the
+    spine (joint 0 to 1) may lean at most 30 degrees from up, 20 on average."""
+    spine = joints[:, 1] - joints[:, 0]
+    cos = -spine[:, 1] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-8)
+    deg = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return bool(deg.max() <= 30 and deg.mean() <= 20)

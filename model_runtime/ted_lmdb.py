@@ -146,12 +146,10 @@ def _dir_vec(poses: np.ndarray) -> np.ndarray:
 
 def motion_filter(poses: np.ndarray, mean_pose: np.ndarray) -> str:
     """The reference's MotionPreprocessor checks: '' to keep, else the reason."""
+    from model_runtime.skeleton import spine_lean_ok
     if np.mean(np.abs(poses - mean_pose.reshape(-1, 3))) < 0.02:
         return "pose"
-    spine = poses[:, 1] - poses[:, 0]
-    cos = -spine[:, 1] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-8)
-    deg = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    if deg.max() > 30 or deg.mean() > 20:
+    if not spine_lean_ok(poses):
         return "spine angle"
     if np.var(poses[:, 6], axis=0).sum() < 0.0014 and np.var(poses[:, 9], axis=0).sum() < 0.0014:
         return "motion"
@@ -163,6 +161,7 @@ def clip_windows(clip: dict, mean_pose: np.ndarray) -> tuple[dict, dict]:
 
     Returns ({"dir_vec" (F, 27) of the whole resampled clip, "audio", "start_s", "starts"
     (kept window start frames), "audio_starts", "words"}, {filter reason: count})."""
+    from model_runtime.text import words_in_window
     skel = np.asarray(clip["skeletons_3d"], np.float32)
     s_t, e_t = float(clip["start_time"]), float(clip["end_time"])
     audio = np.asarray(clip["audio_raw"], np.float32).reshape(-1)
@@ -177,7 +176,7 @@ def clip_windows(clip: dict, mean_pose: np.ndarray) -> tuple[dict, dict]:
     for i in range(max(math.floor((len(skel) - N_POSES) / STRIDE) + 1, 0)):
         a = i * STRIDE
         t0, t1 = s_t + a / TED_FPS, s_t + (a + N_POSES) / TED_FPS
-        if sum(1 for w in words if w[1] < t1 and w[2] > t0) < 2:
+        if len(words_in_window(words, t0, t1)) < 2:
             dropped["words"] = dropped.get("words", 0) + 1
             continue
         if skel.shape[1] == 10:
@@ -228,8 +227,7 @@ def convert(lmdb_dirs: dict, out, deserialize=None, max_videos=None, use_referen
             speakers.append(vid)
         for w in clip["words"]:
             for t in tokenize(str(w[0])):
-                if t not in vocab:
-                    vocab.add(t)
+                vocab.add(t)   # repeats are ignored
         if not use_reference_mean:
             cut, _ = clip_windows(clip, TED_MEAN_POSE)
             if cut is not None:

@@ -171,11 +171,7 @@ def load_checkpoint(path) -> tuple[dict, dict]:
 def restore(trainer: S2AGTrainer, tensors: dict, meta: dict) -> None:
     part = lambda p: {k.split("/", 1)[1]: v for k, v in tensors.items()  # noqa: E731
                       if k.startswith(p + "/")}
-    gen, disc = part("generator"), part("discriminator")
-    for k in list(gen) + list(disc):
-        src = gen if k in gen else disc
-        if k.endswith("num_batches_tracked"):
-            src[k] = np.asarray(src[k], np.int64)
+    gen, disc = part("generator"), part("discriminator")   # counters come back int64
     load_tensors(trainer.gen, gen)
     load_tensors(trainer.disc, disc)
     _load_adam(trainer.opt_g, trainer.gen, tensors, "adam_g", trainer.device)
@@ -198,11 +194,11 @@ class Progress:
         self.last = 0.0
         self.recent: list = []
 
-    def update(self, step: int, epoch: float, elapsed: float, step_s: float, losses: dict,
-               force: bool = False) -> None:
+    def update(self, step: int, epoch: float, elapsed: float, step_s: float,
+               losses: dict) -> None:
         self.recent = (self.recent + [step_s])[-50:]
         now = time.time()
-        if not force and now - self.last < (0.5 if self.tty else self.every):
+        if now - self.last < (0.5 if self.tty else self.every):
             return
         self.last = now
         per = sum(self.recent) / len(self.recent)
@@ -422,12 +418,12 @@ def run(args) -> dict:
         "corpus_sha256": corpus.manifest["corpus_sha256"], "word_vectors": wv_info,
         "bundle": str(bundle_path),
     }
-    save_bundle(make_bundle(trainer, corpus, vocab, summary), bundle_path, overwrite=True)
+    bundle = make_bundle(trainer, corpus, vocab, summary)
+    save_bundle(bundle, bundle_path, overwrite=True)
     if args.select_best:
         if bundle_path.resolve() != (out / "model.safetensors").resolve():
             # the final model joins the candidates
-            save_bundle(make_bundle(trainer, corpus, vocab, summary),
-                        out / "model.safetensors", overwrite=True)
+            save_bundle(bundle, out / "model.safetensors", overwrite=True)
         summary["selection"] = select_best(out, corpus, bundle_path, args.val_split,
                                            args.device)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))

@@ -10,7 +10,6 @@ in channel order; TED frame: origin at Chest, Hips yaw removed, x = -X, y = -Y, 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,7 +130,3 @@ def bone_lengths(clips: list[MotionClip]) -> np.ndarray:
         total += np.linalg.norm(c.positions[:, children] - c.positions[:, parents], axis=-1).sum(0)
         count += len(c.positions)
     return (total / max(count, 1)).astype(np.float32)
-
-
-def describe(clips: list[MotionClip]) -> str:
-    return json.dumps({"clips": len(clips), "frames": int(sum(len(c.positions) for c in clips))})

@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import mfcc
 from ..errors import S2AGInputError
-from ..skeleton import convention
+from ..skeleton import convention, spine_lean_ok
 from ..text import Vocab, tokenize, words_to_frames
 from . import bandai, pairing, prosody, speech_sources, store, texts, tts
 
@@ -177,13 +177,6 @@ def _init_worker(vocab_list, mean):
     _VOCAB, _MEAN = Vocab.from_list(vocab_list), np.asarray(mean, np.float32)
 
 
-def _spine_ok(positions: np.ndarray) -> bool:
-    spine = positions[:, 1] - positions[:, 0]
-    cos = -spine[:, 1] / np.maximum(np.linalg.norm(spine, axis=-1), 1e-8)
-    deg = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    return deg.max() <= 30 and deg.mean() <= 20
-
-
 def windows_of(item: dict) -> dict:
     """The training windows of one paired utterance (runs in a worker)."""
     wav = item["wav"].astype(np.float32) / 32768.0
@@ -195,7 +188,7 @@ def windows_of(item: dict) -> dict:
         t0, t1 = s / FPS, (s + N_POSES) / FPS
         row = words_to_frames(item["words"], t0, t1, _VOCAB, N_POSES)
         if np.count_nonzero(row) >= MIN_WORDS_PER_WINDOW and \
-                _spine_ok(positions[s:s + N_POSES]):
+                spine_lean_ok(positions[s:s + N_POSES]):
             keep.append(s)
             word_rows.append(row)
     if not keep:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..skeleton import pose_to_dir_vec
+from ..skeleton import MIRROR_JOINTS, pose_to_dir_vec
 from . import prosody
 from .bandai import MotionClip
 
@@ -38,7 +38,6 @@ MIN_SPEED, MAX_SPEED = 0.7, 1.4
 BLEND_FRAMES = 4
 STYLE_SIGMA = 0.25  # width of the energy-arousal match when drawing a style
 CLIP_SIGMA = 0.2    # ... and when drawing clips of that style
-MIRROR_JOINTS = (0, 1, 2, 3, 7, 8, 9, 4, 5, 6)
 
 
 @dataclass

@@ -23,12 +23,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic_file import write_atomically
 from ..errors import S2AGInputError
 
 FORMAT = "s2ag-corpus"
@@ -40,15 +39,7 @@ WINDOW_KEYS = ("target", "seed", "words", "mfcc", "wave_start", "speaker", "styl
 
 def write_npz(path: Path, arrays: dict) -> str:
     """Write atomically; return the file's sha256."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a corpus is meant to be shared
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_atomically(path, lambda f: np.savez(f, **arrays))
     return sha256(path)
 
 
@@ -61,11 +52,7 @@ def sha256(path) -> str:
 
 
 def write_json(path: Path, data) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1, allow_nan=False)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    write_atomically(path, lambda f: json.dump(data, f, indent=1, allow_nan=False), text=True)
 
 
 class Corpus:
