@@ -12,7 +12,7 @@ Rotation channels Z X Y: local rotation Rz @ Rx @ Ry, as most BVH tools write th
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from . import bone_map, retarget
 from .atomic_file import write_atomically
 from .errors import S2AGInputError
-from .skeleton import BONES, TED_BONE_LENGTHS, TED_MEAN_DIR_VEC, TED_TO_BLENDER
+from .skeleton import BONES, TED_BONE_LENGTHS, TED_MEAN_DIR_VEC
 
 # TED frame -> BVH frame (Y up, facing +Z): a proper rotation.
 TED_TO_BVH = np.diag([-1.0, -1.0, 1.0])
@@ -226,6 +226,7 @@ def ten_joint_bvh_text(dir_vec: np.ndarray, fps: float, lengths=TED_BONE_LENGTHS
     lines = ["HIERARCHY"]
 
     def emit(k: int, depth: int) -> None:
+        order.append(k)
         pad = "\t" * depth
         kind = "ROOT" if parent[k] < 0 else "JOINT"
         p = parent[k]
@@ -246,16 +247,8 @@ def ten_joint_bvh_text(dir_vec: np.ndarray, fps: float, lengths=TED_BONE_LENGTHS
                           f"{pad}\t}}"])
         lines.append(f"{pad}}}")
 
-    order = []
-
-    def visit(k):
-        order.append(k)
-        for c in range(9):
-            if parent[c] == k:
-                visit(c)
-
+    order = []   # the joints in the order emit() writes them: their channels' order
     emit(0, 0)
-    visit(0)
     lines += ["MOTION", f"Frames: {len(d)}", f"Frame Time: {1.0 / fps:.8f}"]
     root = np.array([0.0, ROOT_HEIGHT_CM, 0.0])
     for f in range(len(d)):
@@ -324,8 +317,7 @@ def seed_pose_from_bvh(path, frame: int = 0, mean_dir_vec=TED_MEAN_DIR_VEC) -> n
     n = len(bvh.frames)
     if not 0 <= frame < n:
         raise S2AGInputError(f"{path}: seed frame {frame} is outside the file's frames 0-{n - 1}")
-    one = Bvh(bvh.names, bvh.parents, bvh.offsets, bvh.channels, bvh.frames[frame:frame + 1],
-              bvh.frame_time, bvh.end_sites)
+    one = replace(bvh, frames=bvh.frames[frame:frame + 1])
     pos, rot = bvh_forward_kinematics(one)
     pos, tails = pos[0], bone_tails(bvh, pos, rot)[0]
     bones = {}
@@ -340,12 +332,6 @@ def seed_pose_from_bvh(path, frame: int = 0, mean_dir_vec=TED_MEAN_DIR_VEC) -> n
     if not mapping:
         raise S2AGInputError(f"{path}: none of its joints could be matched to the upper body "
                              "(spine, neck, head, collars, arms)")
-    char = retarget.character_frame(retarget.RigRest.build(bones), mapping)
-    out = np.asarray(mean_dir_vec, np.float64).reshape(9, 3).copy()
-    out /= np.linalg.norm(out, axis=-1, keepdims=True)
-    index = {name: j for j, name in enumerate(bvh.names)}
-    for slot, bone in mapping.items():
-        j = index[bone]
-        v = (tails[j] - pos[j]) @ char          # world -> Blender character frame
-        out[retarget.SLOTS.index(slot)] = (v / np.linalg.norm(v)) @ TED_TO_BLENDER
-    return out.reshape(-1).astype(np.float32)
+    # the frame's bones as a rig at rest: its pose directions are the bones' own
+    return retarget.seed_pose_directions(retarget.RigRest.build(bones), mapping, None,
+                                         mean_dir_vec)
