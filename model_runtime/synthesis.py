@@ -149,7 +149,7 @@ def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np
                 return None
             z = z_mu + eps[w.index] * np.exp(0.5 * z_log_var)
             raw = engine.decode(seq, prepared[j:j + 1], z)
-            _place_window(out, raw, w.index)
+            place_window(out, raw, w.index)
             seq = np.zeros_like(seq)
             seq[:, :N_SEED, :27] = raw[:, -N_SEED:]  # raw, before blending
             seq[:, :N_SEED, 27] = 1.0
@@ -173,7 +173,7 @@ def _style_distribution(engine, style: Style, n_samples: int):
     return mu, log_var
 
 
-def _place_window(out: np.ndarray, raw: np.ndarray, k: int) -> None:
+def place_window(out: np.ndarray, raw: np.ndarray, k: int) -> None:
     """Write window k at frame 30k, cross-fading its first 4 frames with what is there."""
     at = STRIDE_FRAMES * k
     if k == 0:

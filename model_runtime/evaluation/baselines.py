@@ -36,13 +36,6 @@ def mean_pose(n_windows: int, mean_dir_vec: np.ndarray, n_frames: int = 34) -> n
     return np.broadcast_to(mean, (n_windows, n_frames, mean.shape[-1])).copy()
 
 
-def mfcc_of_waves(waves: np.ndarray) -> np.ndarray:
-    """(N, samples) windows -> (N, 37, frames) S2AG features, for corpora without MFCC."""
-    waves = np.asarray(waves, np.float32)
-    n, length = waves.shape
-    return mfcc_mod.window_features(waves.reshape(-1), np.arange(n) * length, length)
-
-
 def speech_features(mfcc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, 37, frames) -> the (level, spread, rhythm) blocks, unscaled."""
     m = np.asarray(mfcc, np.float64)[:, :N_COEFFS]
@@ -96,12 +89,8 @@ class NearestNeighbour:
 def join_windows(windows: np.ndarray) -> np.ndarray:
     """(n, 34, 27) windows 30 frames apart -> (30 n + 4, 27), overlaps cross-faded as
     synthesis does (out = prev * (4 - j) / 5 + new * (j + 1) / 5)."""
-    stride, seed = synthesis.STRIDE_FRAMES, synthesis.N_SEED
-    out = np.zeros((stride * len(windows) + seed, windows.shape[2]), np.float32)
-    out[:windows.shape[1]] = windows[0]
-    for k in range(1, len(windows)):
-        at = stride * k
-        out[at:at + seed] = (out[at:at + seed] * synthesis.BLEND_PREV
-                             + windows[k, :seed] * synthesis.BLEND_NEXT)
-        out[at + seed:at + windows.shape[1]] = windows[k, seed:]
+    out = np.zeros((synthesis.STRIDE_FRAMES * len(windows) + synthesis.N_SEED,
+                    windows.shape[2]), np.float32)
+    for k, window in enumerate(windows):
+        synthesis.place_window(out[None], window[None], k)
     return out

@@ -9,7 +9,7 @@ its 16 kHz speech, timed words and ground-truth directions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,17 +44,11 @@ class EvalData:
         """Absolute direction vectors (N, 34, 27)."""
         return self.target + self.mean_dir_vec
 
-    def subset(self, index) -> EvalData:
-        index = np.asarray(index)
-        arrays = {k: getattr(self, k)[index] for k in PER_WINDOW if getattr(self, k) is not None}
-        kept = set(np.unique(arrays["utterance"]).tolist()) if "utterance" in arrays else set()
-        return replace(self, **arrays, utterance_ids=[u for u in self.utterance_ids if u in kept])
-
     def wave_windows(self, index) -> np.ndarray:
         """(B, 36266) float32 raw-wave encoder inputs of the chosen windows."""
         if self.corpus is None or self.wave_start is None:
             raise S2AGInputError("these windows carry no raw wave (a raw-wave model needs it)")
-        wave = _corpus_wave(self.corpus)
+        wave = self.corpus.wave()   # read once per corpus, cached there
         starts = self.wave_start[np.asarray(index)]
         return np.stack([wave[s:s + WINDOW_SAMPLES] for s in starts]).astype(np.float32) / 32768
 
@@ -63,18 +57,6 @@ class EvalData:
         if self.corpus is None:
             raise S2AGInputError("these windows come without their corpus' utterances")
         return self.corpus.utterance(uid)
-
-
-_WAVES: dict = {}
-
-
-def _corpus_wave(corpus: Corpus) -> np.ndarray:
-    """The corpus' int16 wave, read once per corpus (raw-wave models only need it)."""
-    key = str(corpus.root.resolve())
-    if key not in _WAVES:
-        _WAVES.clear()
-        _WAVES[key] = corpus.wave()
-    return _WAVES[key]
 
 
 def load_split(corpus_dir, split: str, corpus: Corpus | None = None) -> EvalData:

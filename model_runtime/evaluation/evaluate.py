@@ -114,7 +114,7 @@ class HeldOutClips:
                 "beat_consistency_sigma_0.1": self.consistency(motions, 0.1),
                 "motion_beats_per_s": beats / seconds if seconds else float("nan"),
                 "speech_onsets_per_s": sum(map(len, self.onsets)) / max(
-                    1e-9, sum(len(c["wav16k"]) for c in self.clips) / 16000)}
+                    1e-9, sum(len(c["wav16k"]) for c in self.clips) / speech_onsets.SAMPLE_RATE)}
 
 
 def load_or_train_fgd(args, train: EvalData, out_dir: Path, log) -> tuple[fgd.FGDNet, str]:

@@ -42,13 +42,13 @@ import torch
 from torch import nn
 
 from ..errors import S2AGInputError
-from ..skeleton import dir_vec_to_pose, pose_to_dir_vec
+from ..skeleton import POSE_DIM, dir_vec_to_pose, pose_to_dir_vec
+from ..synthesis import N_POSES
 from ..weights import read_safetensors, write_safetensors
 
 FORMAT_NAME = "s2ag-fgd-net"
 FORMAT_VERSION = 1
-N_FRAMES = 34
-POSE_DIM = 27
+N_FRAMES = N_POSES
 FEATURE_DIM = 32
 PREFIX = "fgd/"
 
@@ -172,9 +172,6 @@ class FGDNet:
                 chunk = torch.from_numpy(x[i:i + batch] - self.mean_dir_vec)
                 out.append(self.net.pose_encoder(chunk).numpy())
         return np.concatenate(out).astype(np.float64)
-
-    def fgd(self, generated: np.ndarray, real: np.ndarray) -> float:
-        return frechet_distance(self.features(generated), self.features(real))
 
     def save(self, path, overwrite: bool = False) -> Path:
         tensors = {PREFIX + k: v.detach().cpu().numpy() for k, v in self.net.state_dict().items()}
