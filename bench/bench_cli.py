@@ -26,17 +26,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_addon import _write_wav   # this folder is on sys.path when run as a script
+from bench_addon import _runtime, _write_wav   # this folder is on sys.path as a script
 
 REPO = Path(__file__).resolve().parents[1]
 MANIFEST = REPO.parent / "shared" / "data" / "speech" / "manifest.json"
 RENDER_TARGET_FPS = 24.0
-
-
-def _load16k(path: Path) -> np.ndarray:
-    sys.path.insert(0, str(REPO))
-    from model_runtime import audio
-    return audio.load_speech(path)[0]
 
 
 def write_speech(path: Path, seconds: float, offset: int = 0) -> Path:
@@ -47,7 +41,7 @@ def write_speech(path: Path, seconds: float, offset: int = 0) -> Path:
     parts, words, total, i = [], [], 0, offset
     while total < seconds * 16000:
         clip = clips[i % len(clips)]
-        w = _load16k(MANIFEST.parent / clip["path"])
+        w = _runtime().load_speech(MANIFEST.parent / clip["path"])[0]
         if total + len(w) > seconds * 16000:
             break
         parts += [w, gap]

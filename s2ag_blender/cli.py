@@ -23,16 +23,14 @@ from pathlib import Path
 import bpy
 
 from ..model_runtime import batch, bvh
+from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
-from ..model_runtime.generate import ASSETS_DIR
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
 from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
-DEMO_AUDIO = ASSETS_DIR / "speech" / "austen_0870.wav"
-DEMO_TEXT = ASSETS_DIR / "speech" / "austen_0870.txt"
 _FRACTIONAL_RATES = {23.976: 24, 29.97: 30, 47.952: 48, 59.94: 60}
 
 
@@ -152,7 +150,7 @@ def _pairs(args) -> list:
         raise UsageError("--text goes with --audio; --demo, a folder or a manifest name their "
                          "own texts")
     if args.demo:
-        return [batch.Pair("s2ag_demo", DEMO_AUDIO, DEMO_TEXT)]
+        return [batch.Pair("s2ag_demo", DEMO_SPEECH, DEMO_TEXT)]
     if args.audio:
         if args.text is None:
             raise UsageError("--audio needs --text (the transcript or subtitles of the speech)")
@@ -349,7 +347,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
     scene.s2ag.style_sample = a.sample
     rate = scene.render.fps / scene.render.fps_base
     first = job.frame_start
-    duration = len(job.request.speech) / 16000
+    duration = len(job.request.speech) / job.request.sample_rate
     last = first + max(int(round(duration * rate)), 1) - 1
     scene.frame_start, scene.frame_end = first, last
     for w in job.warnings:

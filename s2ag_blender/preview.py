@@ -108,7 +108,7 @@ def _label_takes(scene, n: int, x0: float, width: float, size: float, bottom: fl
         label.matrix_world = Matrix.Translation(where) @ facing
 
 
-def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=None,
+def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
           side_by_side: int = 1):
     """Set the scene up to render the preview: copies of the rig for extra takes, a camera
     framing them all, Workbench and video settings. Returns the camera object."""
@@ -167,8 +167,6 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270), fps=
     render = scene.render
     render.engine = 'BLENDER_WORKBENCH'
     render.resolution_x, render.resolution_y, render.resolution_percentage = rx, ry, 100
-    if fps is not None:
-        render.fps, render.fps_base = fps
     if scene.world is None:                # no world renders black: a neutral grey backdrop
         scene.world = bpy.data.worlds.new("S2AG Preview")
         scene.world.color = (0.25, 0.27, 0.3)
