@@ -46,7 +46,7 @@ LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity")
 LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
-                   "extra_vocab")
+                   "extra_vocab", "gan_warmup_steps")
 
 
 # --------------------------------------------------------------------------- data
@@ -264,6 +264,10 @@ def parse_args(argv=None):
     ap.add_argument("--word-vectors", choices=("auto", "glove", "none"), default="auto")
     ap.add_argument("--extra-vocab", type=int, default=20000,
                     help="frequent GloVe words added to the corpus vocabulary")
+    ap.add_argument("--gan-warmup-steps", type=int, default=0,
+                    help="steps of regression (Huber, KLD, diversity) before the adversarial "
+                         "loss joins, so the discriminator cannot take over a generator that "
+                         "has not yet learnt to follow the speech")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
     ap.add_argument("--snapshot-steps", type=int, default=0,
@@ -323,8 +327,10 @@ def run(args) -> dict:
     resume_tensors, resume_meta = (None, None)
     if args.resume:
         resume_tensors, resume_meta = load_checkpoint(args.resume)
+        # a checkpoint from before an option existed ran with its default
+        defaults = vars(parse_args(["--corpus", "", "--out", ""]))
         for key in FIXED_ON_RESUME:
-            was = resume_meta["args"][key]
+            was = resume_meta["args"].get(key, defaults[key])
             if str(was) != str(getattr(args, key)):
                 raise S2AGInputError(f"--resume: {key} was {was!r} in the checkpoint, now "
                                      f"{getattr(args, key)!r}; a resumed run keeps its setup")
@@ -337,7 +343,7 @@ def run(args) -> dict:
     cfg = preset(args.preset, variant=args.variant, n_words=len(vocab),
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
-    trainer = S2AGTrainer(cfg, device=args.device)
+    trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps)
     if matrix is not None:
         with torch.no_grad():
             trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))

@@ -11,18 +11,23 @@ Method (the model card repeats it):
   base pitch 20-90, pitch range 5-100, amplitude 50-180, drawn around an arousal level that
   fits the sentence (excited, calm, sad, ...). Word timings come from espeak's own word
   events (`tts`), the LibriVox forced alignments, or the energy aligner for LJSpeech.
+  Some pauses between words are lengthened by 0.6-2.2 s of silence (`pauses`), so that
+  the corpus holds the long pauses of conversation.
 - Motion. The Bandai Namco clips in the TED 10-joint frame, without walking and bows, plus
-  any extra BVH files (`--bvh-dir`), paired with each utterance by `pairing`: style and clips
-  chosen to match the speech's arousal, time-warped (0.7-1.4x) so wrist-speed strokes land
-  on prosodic peaks, concatenated with 4-frame cross-fades.
+  any extra BVH files (`--bvh-dir`), placed on each utterance's timeline by `compose`: one
+  captured gesture unit per phrase (preparation before its first word, retraction after its
+  last), strokes time-warped onto the stressed syllables, holds in short pauses, rest in
+  long ones, the arms brought into the gesture space (`gesture_space`), gesture size from
+  the style's energy, the speech's arousal and loudness.
 - Styles. The speaker ids are the (actor, style) labels of the training motion.
 - Splits, by motion actor and by voice: train / val (random 4 % of the training cell) use
   training actors and voices; val_voice has held-out voices (espeak variants f4, m6, grandma,
   paul, the whole en-029 accent, and the real LibriVox speaker) on training actors;
   test_actor has training voices on the held-out actor d2-hdrB (feminine, youthful);
   test_both has both held out.
-- Windows: 34 frames, stride 10, kept when they hold at least 2 words and the spine leans
-  less than the reference's limits (30 degrees max, 20 mean).
+- Windows: 34 frames, stride 10, kept when the spine leans less than the reference's
+  limits (30 degrees max, 20 mean). Windows without words are kept (the reference drops
+  them): they teach the pauses.
 
 Bad inputs (a corrupt wav, a transcript that cannot be the audio's, a BVH lacking a joint)
 are reported with the file and the reason, skipped, and listed in the manifest.
@@ -46,7 +51,7 @@ from .. import mfcc
 from ..errors import S2AGInputError
 from ..skeleton import convention, spine_lean_ok
 from ..text import Vocab, tokenize, words_to_frames
-from . import bandai, pairing, prosody, speech_sources, store, texts, tts
+from . import bandai, compose, pauses, prosody, speech_sources, store, texts, tts
 
 DEFAULT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 DEFAULT_MINUTES = 600.0  # planned; espeak runs faster than planned: 420 gave 309 min
@@ -61,7 +66,7 @@ HELDOUT_VARIANTS = ("f4", "m6", "grandma", "paul")
 HELDOUT_ACCENTS = ("en-029",)
 HELDOUT_REAL_SPEAKERS = ("librivox",)
 N_POSES, STRIDE, FPS, SR = 34, 10, 15, 16000
-MIN_WORDS_PER_WINDOW = 2
+MIN_WORDS_PER_WINDOW = 0
 LICENCE = ("CC BY-NC 4.0: the motion is Bandai-Namco-Research-Motiondataset (c) 2022 Bandai "
            "Namco Research Inc., non-commercial; speech: public-domain LibriVox/LJSpeech "
            "recordings and espeak-ng output of public-domain (CC0) text")
@@ -153,6 +158,7 @@ def analyse(job: dict) -> dict:
             wav, words, text, timing = c.wav16k, c.words, c.text, c.timing
             voice = f"real:{c.speaker}"
             source = f"{c.path.name} tempo {job['tempo']:g} pitch {job['semitones']:+g}"
+        wav, words = pauses.lengthen_pauses(wav, words, np.random.default_rng(job["seed"]))
         if prosody.n_frames(len(wav)) < N_POSES + 1:
             raise S2AGInputError(f"{source}: shorter than one 34-frame window")
         pro = prosody.speech_prosody(wav, words)
@@ -264,10 +270,12 @@ def build(out, minutes: float = DEFAULT_MINUTES, seed: int = 0, data=DEFAULT_DAT
     test_clips = [c for c in clips if c.actor in HELDOUT_ACTORS]
     if not train_clips or not test_clips:
         raise S2AGInputError("the motion has no clips for the training or held-out actors")
-    pools = {False: pairing.MotionPool.of(train_clips), True: pairing.MotionPool.of(test_clips)}
+    pools = {False: compose.UnitPool.of(train_clips), True: compose.UnitPool.of(test_clips)}
     speech_dir = data / "speech"
     real = load_real_speech(speech_dir, report) if speech_dir.is_dir() else []
     jobs = plan_real(real, minutes) + plan_tts(minutes, seed, texts.real_transcripts(speech_dir))
+    for i, job in enumerate(jobs):
+        job["seed"] = [seed, 11, i]
     log(f"{len(clips)} motion clips, {len(real)} real speech clips, {len(jobs)} utterances "
         f"to make ({minutes:g} min planned)")
 
@@ -286,15 +294,15 @@ def build(out, minutes: float = DEFAULT_MINUTES, seed: int = 0, data=DEFAULT_DAT
     if not utts:
         raise S2AGInputError("no usable speech: every utterance was skipped")
 
-    # phase 2: arousal over all utterances, then pairing (fast, in this process)
+    # phase 2: arousal over all utterances, then the motion (fast, in this process)
     arousal = prosody.arousal_scores(np.stack([u["prosody"].arousal_features for u in utts]))
     for uid, (u, a) in enumerate(zip(utts, arousal)):
         held_actor = CELLS[u["split"]][1]
         rng = np.random.default_rng([seed, 7, uid])
-        p = pairing.pair(u["prosody"], float(a), pools[held_actor], rng)
+        p = compose.compose(u["prosody"], float(a), pools[held_actor], rng)
         u.update(uid=uid, arousal=float(a), style=p.style, dir_vec=p.dir_vec,
                  positions=p.positions, source_clips=p.source_clips,
-                 hit_before=p.peaks_hit_before, hit_after=p.peaks_hit_after, speed=p.speed)
+                 peaks_on_strokes=p.peaks_on_strokes, rest_share=p.rest_share)
     train_utts = [u for u in utts if u["split"] == "train"]
     mean_dir_vec = np.concatenate([u["dir_vec"] for u in train_utts]).mean(0)
     mean_pose = np.concatenate([u["positions"] for u in train_utts]).mean(0).reshape(-1)
@@ -390,8 +398,8 @@ def _record(u: dict, shard_id: int) -> dict:
     return {"id": u["uid"], "split": u["split"], "voice": u["voice"], "style": u["style"],
             "text": u["text"], "timing": u["timing"], "source": u["source"],
             "sentence_kind": u["sentence_kind"], "seconds": round(len(u["wav"]) / SR, 3),
-            "arousal": round(u["arousal"], 4), "speed": round(u["speed"], 3),
-            "peaks_hit_before": _num(u["hit_before"]), "peaks_hit_after": _num(u["hit_after"]),
+            "arousal": round(u["arousal"], 4), "peaks_on_strokes": _num(u["peaks_on_strokes"]),
+            "rest_share": round(u["rest_share"], 4),
             "source_clips": u["source_clips"], "n_windows": u["n_windows"], "shard": shard_id,
             "words": [[w, round(a, 4), round(b, 4)] for w, a, b in u["words"]]}
 
@@ -411,8 +419,7 @@ def _manifest(ctx: dict, t_start: float) -> dict:
             "voices": len({u["voice"] for u in us}), "styles": len({u["style"] for u in us}),
             "real_minutes": round(sum(len(u["wav"]) for u in us
                                       if u["voice"].startswith("real:")) / SR / 60, 2)}
-    hits = [(u["hit_before"], u["hit_after"]) for u in utts
-            if math.isfinite(u["hit_before"])]
+    hits = [u["peaks_on_strokes"] for u in utts if math.isfinite(u["peaks_on_strokes"])]
     h = hashlib.sha256()
     for s in shards:
         h.update(s["sha256"].encode())
@@ -450,9 +457,9 @@ def _manifest(ctx: dict, t_start: float) -> dict:
                   "styles": len(ctx["styles"]), "speakers": len(ctx["speakers"]),
                   "per_split": per_split,
                   "timing_sources": _count(u["timing"] for u in utts),
-                  "peaks_hit_within_1_frame": {
-                      "unwarped": round(float(np.mean([a for a, _ in hits])), 4) if hits else None,
-                      "warped": round(float(np.mean([b for _, b in hits])), 4) if hits else None}},
+                  "peaks_on_strokes_within_1_frame":
+                      round(float(np.mean(hits)), 4) if hits else None,
+                  "rest_share": round(float(np.mean([u["rest_share"] for u in utts])), 4)},
         "skipped": ctx["report"].skipped,
     }
 

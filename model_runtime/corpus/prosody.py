@@ -60,7 +60,9 @@ def speech_prosody(wav16k: np.ndarray, words) -> SpeechProsody:
     onset = _pool(onset, t) / (np.percentile(onset, 99) + 1e-8)
     db = align.frame_levels_db(y, SR)
     loud = _pool(db, t, np.mean)
-    voiced = loud > max(np.percentile(loud, 95) - 30.0, -60.0)
+    voiced = speech_frames(y, t)
+    if not voiced.any():  # no pause to measure the floor against: a level rule
+        voiced = loud > max(np.percentile(loud, 95) - 30.0, -60.0)
     f0 = librosa.yin(y, fmin=60, fmax=400, sr=SR, frame_length=1024, hop_length=HOP)
     f0_voiced = f0[: len(db)][db[: len(f0)] > np.percentile(db, 95) - 20.0]
     semis = 12 * np.log2(np.maximum(f0_voiced, 1.0) / 100.0)
@@ -72,6 +74,16 @@ def speech_prosody(wav16k: np.ndarray, words) -> SpeechProsody:
     return SpeechProsody(np.clip(onset, 0, 1.5).astype(np.float32), loud.astype(np.float32),
                          voiced, peaks, float(loud[voiced].mean()) if voiced.any() else -60.0,
                          pitch_range, syllables / speech_s)
+
+
+def speech_frames(wav16k: np.ndarray, n_out: int) -> np.ndarray:
+    """(n_out,) bool: the frame lies in a stretch of speech (`align.speech_segments`, which
+    measures speech against the recording's own floor, so digital silence between
+    utterances is a pause even when the speech carries a DC offset)."""
+    out = np.zeros(n_out, bool)
+    for a, b in align.speech_segments(wav16k, SR):
+        out[int(np.floor(a * FPS)):int(np.ceil(b * FPS))] = True
+    return out
 
 
 def wrist_speed(positions: np.ndarray) -> np.ndarray:
