@@ -41,7 +41,11 @@ from .bandai import MotionClip
 MERGE_GAP = 4        # frames of silence (0.27 s) that do not end a phrase
 PREP, RETRACT = 4, 6  # frames of preparation before and retraction after a phrase
 MIN_REST = 4         # units closer than this are one unit
+MAX_UNIT, MIN_UNIT = 40, 16  # longer units are split into parts of at least MIN_UNIT frames
 PAUSE_RATE = 0.12    # captured-motion rate in silent frames inside a unit (a hold)
+# ... and in speech: faster where the onset strength (spectral flux) is high, so the hands
+# move most on the syllables the speech stresses and slow down between them
+ONSET_RATE = (0.1, 2.5)
 MIN_SPEED, MAX_SPEED = 0.5, 1.7
 JOIN = 3             # cross-fade frames at a unit's ends and between clips
 IDLE_SPEED = 0.12    # m/s: slower wrists than this at a clip's ends are idle, trimmed
@@ -141,9 +145,11 @@ def phrases(voiced: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in runs if b - a >= 2]
 
 
-def unit_spans(voiced: np.ndarray) -> list[tuple[int, int]]:
+def unit_spans(voiced: np.ndarray, level: np.ndarray | None = None) -> list[tuple[int, int]]:
     """[start, end) of each gesture unit: phrases widened by preparation and retraction,
-    merged when they would leave too little rest between them."""
+    merged when they would leave too little rest between them; units longer than
+    `MAX_UNIT` split where the speech is quietest (`level`), so a long phrase carries
+    several gestures instead of one long hold."""
     n = len(voiced)
     spans = []
     for a, b in phrases(voiced):
@@ -152,7 +158,18 @@ def unit_spans(voiced: np.ndarray) -> list[tuple[int, int]]:
             spans[-1] = (spans[-1][0], b)
         else:
             spans.append((a, b))
-    return spans
+    level = np.zeros(n) if level is None else np.asarray(level, float)
+    out = []
+    for a, b in spans:
+        out += _split(a, b, level)
+    return out
+
+
+def _split(a: int, b: int, level: np.ndarray) -> list[tuple[int, int]]:
+    if b - a <= MAX_UNIT:
+        return [(a, b)]
+    cut = a + MIN_UNIT + int(np.argmin(level[a + MIN_UNIT:b - MIN_UNIT + 1]))
+    return _split(a, cut, level) + _split(cut, b, level)
 
 
 def anchors(peaks: np.ndarray, strokes: np.ndarray, n_out: int, n_src: int,
@@ -260,8 +277,9 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
     top = np.percentile(loud[voiced], 95) if voiced.any() else loud.max()
     level = _smooth(np.clip((loud - (top - 25.0)) / 25.0, 0.0, 1.0), 7)
     base_amp = pool.amplitude[style] * (0.75 + 0.5 * arousal)
+    flux = _smooth(np.clip(speech.onset.astype(np.float64), 0.0, 1.0), 3)
     names, in_unit = [], np.zeros(n, bool)
-    for a, b in unit_spans(voiced):
+    for a, b in unit_spans(voiced, level):
         length = b - a
         pieces, used = _draw_clips(pool, style, length * speed, arousal, rng)
         names += used
@@ -269,7 +287,7 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
         rest = pieces[0][1]
         strokes = prosody.strokes(prosody.wrist_speed(src))
         peaks = np.asarray([p - a for p in speech.peaks if a <= p < b])
-        rate = np.where(voiced[a:b], 1.0, PAUSE_RATE)
+        rate = np.where(voiced[a:b], ONSET_RATE[0] + ONSET_RATE[1] * flux[a:b], PAUSE_RATE)
         rate[:PREP] = rate[-RETRACT:] = 1.0   # preparation and retraction move
         chain = anchors(peaks, strokes, length, len(src), speed)
         moved = resample(src, warp(chain, rate))

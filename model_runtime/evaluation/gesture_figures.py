@@ -1,0 +1,510 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Does the motion follow the speech? The gesture figures of ../shared/docs/GESTURE_NOTES.md.
+
+    python -m model_runtime.evaluation.gesture_figures --model W.safetensors [--rules]
+        [--corpus DIR] [--takes 8] [--styles all] --out DIR
+
+Every figure runs a generator the way the add-on does (`generate.generate` for a network,
+whole speech, K takes in one pass) over every style, on the shared speech clips and, with
+--corpus, on held-out voices (the corpus' val_voice utterances). Joints come from the
+directions with the model's training bone lengths (metres, TED frame: x right, y DOWN,
+z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
+
+- speech dependence: mean wrist distance between the output for a speech and for (a) the
+  same speech reversed in time, (b) another clip's speech cut or looped to the same length,
+  (c) the same speech with another clip's transcript stretched over it, each over the mean
+  wrist distance between two noise seeds on the original (same speech, same transcript).
+- rest in pauses: two utterances with 1.5 s of digital silence between them; mean wrist
+  speed from 0.4 s after the first one's last word to the end of the silence, over the mean
+  wrist speed while speaking (first word to last word of either utterance, pause left out).
+- onset correlation: Pearson correlation of the mean wrist speed per frame with the onset
+  strength of the speech (librosa's recipe, `speech_onsets.onset_envelope`, averaged over
+  each 1/15 s frame); baseline: the same motion against another clip's onset strength.
+- beat consistency: BEAT's score (`metrics.beat_consistency`) against the speech's onsets,
+  and against as many onsets drawn uniformly at random (the random-onset baseline).
+- stride autocorrelation: autocorrelation of the mean wrist height at 2 s (30 frames), on
+  all the clips spoken one after another (a minute or more of continuous speech).
+- gesture space: frames with a wrist above the head top; with a wrist above its own
+  shoulder; with at least one wrist between neck height and 0.20 m below the spine joint and
+  within 0.45 m of the midline.
+- jerk: mean magnitude of the wrists' third difference times fps^3, over the same figure
+  for the real motion the model learned from (the corpus' training motion); `join_jerk` is
+  the same figure on the frames where two synthesis windows meet over all other frames.
+- style separation: per style, the mean pose (all joints, all frames, all clips) of each
+  take; `within` is the mean distance between two takes' mean poses of one style,
+  `between` the distance between two styles' mean poses; the share of style pairs whose
+  `between` exceeds the mean of their two `within`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+from .. import synthesis
+from ..errors import S2AGInputError
+from ..text import TimedWord
+from . import metrics, speech_onsets
+
+FPS = synthesis.FPS
+SR = synthesis.SAMPLE_RATE
+WRISTS = (6, 9)
+SHOULDERS = (4, 7)
+NECK, HEAD_TOP = 1, 3
+PAUSE_S = 1.5
+PAUSE_SETTLE_S = 0.4
+STRIDE_FRAMES = synthesis.STRIDE_FRAMES
+BOX_BELOW_SPINE_M = 0.20
+BOX_HALF_WIDTH_M = 0.45
+
+
+@dataclass
+class Speech:
+    name: str
+    wav: np.ndarray          # 16 kHz mono float32
+    words: list              # TimedWord
+
+    @property
+    def seconds(self) -> float:
+        return len(self.wav) / SR
+
+
+# --------------------------------------------------------------------------- speech sets
+
+
+def shared_speech(speech_dir) -> list[Speech]:
+    """The shared clips with their transcripts (word timings where the clip has them,
+    otherwise the transcript aligned to the audio as the add-on aligns it)."""
+    from .. import align, audio
+
+    speech_dir = Path(speech_dir)
+    manifest = json.loads((speech_dir / "manifest.json").read_text(encoding="utf-8"))
+    out = []
+    for clip in manifest["clips"]:
+        wav = audio.load_speech(speech_dir / clip["path"])[0]
+        if clip.get("words"):
+            words = [TimedWord(w["word"].lower(), w["start"], w["end"]) for w in clip["words"]]
+        else:
+            words = align.align_words(clip["transcript"], wav)
+        out.append(Speech(clip["id"], wav, words))
+    return out
+
+
+def heldout_voices(corpus, split: str = "val_voice", n: int = 13, seed: int = 0) -> list:
+    """n utterances of the corpus split (held-out voices), drawn at random."""
+    recs = [r for r in corpus.utterances() if r["split"] == split]
+    if not recs:
+        raise S2AGInputError(f"the corpus has no {split} utterances")
+    pick = np.random.default_rng(seed).choice(len(recs), min(n, len(recs)), replace=False)
+    out = []
+    for i in sorted(pick):
+        u = corpus.utterance(recs[i]["id"])
+        out.append(Speech(f"{split}:{recs[i]['id']}", u["wav16k"],
+                          [TimedWord(w, a, b) for w, a, b in u["words"]]))
+    return out
+
+
+def fitted(wav: np.ndarray, n: int) -> np.ndarray:
+    """wav cut or looped to n samples."""
+    return np.resize(wav, n).astype(np.float32)
+
+
+def stretched(words: list, seconds: float) -> list:
+    """Another transcript's words spread over `seconds`."""
+    end = max(w.end for w in words) or 1.0
+    k = seconds / end
+    return [TimedWord(w.word, w.start * k, w.end * k) for w in words]
+
+
+def joined(a: Speech, b: Speech, gap_s: float) -> tuple[np.ndarray, list]:
+    gap = np.zeros(int(round(gap_s * SR)), np.float32)
+    shift = a.seconds + gap_s
+    words = list(a.words) + [TimedWord(w.word, w.start + shift, w.end + shift) for w in b.words]
+    return np.concatenate([a.wav, gap, b.wav]), words
+
+
+def continuous(speeches: list[Speech]) -> tuple[np.ndarray, list]:
+    wav, words, t = [], [], 0.0
+    for s in speeches:
+        wav.append(s.wav)
+        words += [TimedWord(w.word, w.start + t, w.end + t) for w in s.words]
+        t += s.seconds
+    return np.concatenate(wav), words
+
+
+# --------------------------------------------------------------------------- generators
+
+
+class NetworkGenerator:
+    """A bundle through `generate.generate`, as the add-on runs it."""
+
+    def __init__(self, bundle, engine=None):
+        from .. import backend
+
+        self.bundle = bundle
+        self.engine = engine or backend.load_engine(bundle.config, bundle.generator)
+        self.styles = list(bundle.speakers)
+        self.windows = True
+
+    def __call__(self, wav, words, style: int, seed: int, k: int) -> np.ndarray:
+        from ..generate import Request, generate
+
+        motion = generate(self.bundle, Request(speech=wav, text=words, n_samples=k,
+                                               style=synthesis.Style(speaker=style, seed=seed)),
+                          engine=self.engine)
+        return motion.trimmed()
+
+
+class RuleGenerator:
+    """The rule-based baseline: the corpus' own gesture units placed on the speech by
+    `corpus.compose`, no network (each take its own random draw of units)."""
+
+    def __init__(self, clips, styles: list[str]):
+        from ..corpus import compose
+
+        self.pool = compose.UnitPool.of(clips)
+        self.styles = [s for s in styles if s in self.pool.by_style]
+        self._prosody: dict = {}
+        self.windows = False
+
+    def _speech(self, wav, words):
+        from ..corpus import prosody
+
+        key = (len(wav), float(np.sum(wav[::97])), len(words))
+        if key not in self._prosody:
+            self._prosody[key] = prosody.speech_prosody(wav, words)
+        return self._prosody[key]
+
+    def __call__(self, wav, words, style: int, seed: int, k: int) -> np.ndarray:
+        from ..corpus import compose
+
+        sp = self._speech(wav, words)
+        takes = [compose.compose(sp, 0.5, self.pool, np.random.default_rng([seed, i]),
+                                 style=self.styles[style]).dir_vec for i in range(k)]
+        return np.stack(takes)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def joints_of(dir_vec: np.ndarray, bone_lengths) -> np.ndarray:
+    return metrics.joint_positions(np.asarray(dir_vec, np.float32), bone_lengths)
+
+
+def wrist_distance(a: np.ndarray, b: np.ndarray) -> float:
+    n = min(a.shape[-3], b.shape[-3])
+    w = list(WRISTS)
+    return float(np.linalg.norm(a[..., :n, w, :] - b[..., :n, w, :], axis=-1).mean())
+
+
+def wrist_speed(j: np.ndarray) -> np.ndarray:
+    """(..., T, 10, 3) -> (..., T) mean speed of the two wrists, m/s (frame 0 repeats 1)."""
+    v = np.linalg.norm(np.diff(j[..., list(WRISTS), :], axis=-3), axis=-1).mean(-1) * FPS
+    return np.concatenate([v[..., :1], v], axis=-1)
+
+
+def onset_strength_frames(wav: np.ndarray, n_frames: int) -> np.ndarray:
+    """librosa's onset strength averaged over each 1/15 s frame."""
+    env = speech_onsets.onset_envelope(wav)
+    t = speech_onsets.envelope_times(len(env))
+    idx = np.minimum((t * FPS).astype(int), n_frames - 1)
+    total = np.bincount(idx, env, n_frames)
+    count = np.maximum(np.bincount(idx, None, n_frames), 1)
+    return total / count
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    d = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / d) if d > 0 else 0.0
+
+
+def jerk(j: np.ndarray) -> np.ndarray:
+    """(..., T, 10, 3) -> (..., T - 3) mean wrist jerk magnitude, m/s^3."""
+    w = j[..., list(WRISTS), :]
+    return np.linalg.norm(np.diff(w, 3, axis=-3), axis=-1).mean(-1) * FPS ** 3
+
+
+def gesture_space(j: np.ndarray) -> dict:
+    w = j[..., list(WRISTS), :]
+    above_head = (w[..., 1] < j[..., [HEAD_TOP], 1]).any(-1)
+    above_shoulder = (w[..., 1] < j[..., list(SHOULDERS), 1]).any(-1)
+    inside = ((w[..., 1] >= j[..., [NECK], 1]) & (w[..., 1] <= BOX_BELOW_SPINE_M)
+              & (np.abs(w[..., 0]) <= BOX_HALF_WIDTH_M)).any(-1)
+    return {"above_head": float(above_head.mean()), "above_shoulder": float(above_shoulder.mean()),
+            "in_gesture_space": float(inside.mean())}
+
+
+def real_motion_jerk(corpus, bone_lengths, split: str = "train", limit: int = 400) -> float:
+    """The jerk figure of the corpus' own motion (what the model learned from)."""
+    recs = [r for r in corpus.utterances() if r["split"] == split][:limit]
+    if not recs:
+        raise S2AGInputError(f"the corpus has no {split} utterances for the jerk reference")
+    vals = [jerk(joints_of(corpus.utterance(r["id"])["dir_vec"], bone_lengths))
+            for r in recs]
+    return float(np.concatenate(vals).mean())
+
+
+def _join_frames(n: int) -> np.ndarray:
+    """Jerk indices (third differences) that touch a window join's cross-fade."""
+    hit = np.zeros(max(n - 3, 0), bool)
+    for at in range(STRIDE_FRAMES, n, STRIDE_FRAMES):
+        hit[max(at - 3, 0):at + synthesis.N_SEED] = True
+    return hit
+
+
+def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
+            styles: list[int] | None = None, real_jerk: float | None = None,
+            log=lambda msg: None) -> dict:
+    """All figures of one generator over `styles` (default every style) and `speeches`."""
+    styles = list(range(len(gen.styles))) if styles is None else styles
+    if len(speeches) < 2:
+        raise S2AGInputError("the gesture figures need at least two speech clips")
+    n = len(speeches)
+    onset = [onset_strength_frames(s.wav, int(np.ceil(s.seconds * FPS))) for s in speeches]
+    onset_times = [speech_onsets.onset_times(s.wav) for s in speeches]
+    cont_wav, cont_words = continuous(speeches)
+    rng = np.random.default_rng(0)
+    acc: dict = {k: [] for k in ("seed", "reversed", "other_speech", "other_text",
+                                 "onset_r", "onset_r_other", "beat", "beat_random",
+                                 "pause_speed", "speaking_speed", "stride_ac", "jerk",
+                                 "join_jerk", "other_jerk")}
+    space, take_means = [], {}
+    for si in styles:
+        t0 = time.time()
+        means = []
+        for i, s in enumerate(speeches):
+            other = speeches[(i + 1) % n]
+            a = joints_of(gen(s.wav, s.words, si, 0, takes), bone_lengths)
+            b = joints_of(gen(s.wav, s.words, si, 1, takes), bone_lengths)
+            r = joints_of(gen(s.wav[::-1].copy(), s.words, si, 0, takes), bone_lengths)
+            o = joints_of(gen(fitted(other.wav, len(s.wav)), s.words, si, 0, takes),
+                          bone_lengths)
+            w = joints_of(gen(s.wav, stretched(other.words, s.seconds), si, 0, takes),
+                          bone_lengths)
+            acc["seed"].append(wrist_distance(a, b))
+            acc["reversed"].append(wrist_distance(a, r))
+            acc["other_speech"].append(wrist_distance(a, o))
+            acc["other_text"].append(wrist_distance(a, w))
+            speed = wrist_speed(a)
+            m = min(speed.shape[-1], len(onset[i]))
+            other_onset = np.resize(onset[(i + 1) % n], m)
+            onsets = onset_times[i][onset_times[i] < m / FPS]
+            for k in range(takes):
+                acc["onset_r"].append(pearson(speed[k, :m], onset[i][:m]))
+                acc["onset_r_other"].append(pearson(speed[k, :m], other_onset))
+                if len(onsets):
+                    beats = metrics.kinematic_beats(a[k])
+                    acc["beat"].append(metrics.beat_consistency(onsets, beats))
+                    random_onsets = rng.uniform(0, m / FPS, len(onsets))
+                    acc["beat_random"].append(metrics.beat_consistency(random_onsets, beats))
+            jk = jerk(a)
+            acc["jerk"].append(float(jk.mean()))
+            if gen.windows and jk.shape[-1] > STRIDE_FRAMES:
+                hit = _join_frames(a.shape[-3])
+                acc["join_jerk"].append(float(jk[..., hit].mean()))
+                acc["other_jerk"].append(float(jk[..., ~hit].mean()))
+            space.append(gesture_space(a))
+            means.append(a.mean(axis=-3))            # (takes, 10, 3) per clip
+            # a pause between this clip and the next
+            wav, words = joined(s, other, PAUSE_S)
+            p = wrist_speed(joints_of(gen(wav, words, si, 0, takes), bone_lengths))
+            last = max(x.end for x in s.words)
+            first2 = s.seconds + PAUSE_S + min(x.start for x in other.words)
+            last2 = s.seconds + PAUSE_S + max(x.end for x in other.words)
+            t = np.arange(p.shape[-1]) / FPS
+            in_pause = (t >= last + PAUSE_SETTLE_S) & (t < s.seconds + PAUSE_S)
+            speaking = (((t >= min(x.start for x in s.words)) & (t <= last))
+                        | ((t >= first2) & (t <= last2)))
+            acc["pause_speed"].append(float(p[:, in_pause].mean()))
+            acc["speaking_speed"].append(float(p[:, speaking].mean()))
+        c = joints_of(gen(cont_wav, cont_words, si, 0, takes), bone_lengths)
+        height = -c[..., list(WRISTS), 1].mean(-1)
+        for k in range(takes):
+            acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
+        take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
+        log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
+    return _summary(acc, space, take_means, gen.styles, real_jerk)
+
+
+def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -> dict:
+    mean = lambda k: float(np.nanmean(acc[k])) if acc[k] else float("nan")  # noqa: E731
+    seed = mean("seed")
+    out = {
+        "seed_wrist_cm": 100 * seed,
+        "reversed_over_seed": mean("reversed") / seed if seed > 0 else float("inf"),
+        "other_speech_over_seed": mean("other_speech") / seed if seed > 0 else float("inf"),
+        "other_text_over_seed": mean("other_text") / seed if seed > 0 else float("inf"),
+        "reversed_wrist_cm": 100 * mean("reversed"),
+        "pause_over_speaking": mean("pause_speed") / mean("speaking_speed"),
+        "onset_correlation": mean("onset_r"),
+        "onset_correlation_other_speech": mean("onset_r_other"),
+        "beat_consistency": mean("beat"),
+        "beat_consistency_random_onsets": mean("beat_random"),
+        "stride_autocorrelation": mean("stride_ac"),
+        "jerk_m_s3": mean("jerk"),
+        "jerk_ratio": mean("jerk") / real_jerk if real_jerk else float("nan"),
+        "join_jerk_ratio": (mean("join_jerk") / mean("other_jerk")
+                            if acc["join_jerk"] else float("nan")),
+    }
+    for key in ("above_head", "above_shoulder", "in_gesture_space"):
+        out[key] = float(np.mean([s[key] for s in space]))
+    out.update(style_separation(take_means, names))
+    return out
+
+
+def style_separation(take_means: dict, names: list) -> dict:
+    """take_means: style -> (takes, 10, 3) mean pose of each take."""
+    def dist(p, q):
+        return float(np.linalg.norm(p - q, axis=-1).mean())
+
+    within = {s: np.mean([dist(m[i], m[j]) for i, j in combinations(range(len(m)), 2)])
+              for s, m in take_means.items()}
+    style_mean = {s: m.mean(0) for s, m in take_means.items()}
+    pairs = list(combinations(sorted(take_means), 2))
+    if not pairs:
+        return {"style_pairs_separated": float("nan"), "style_between_cm": float("nan"),
+                "style_within_cm": 100 * float(np.mean(list(within.values())))}
+    between = [dist(style_mean[a], style_mean[b]) for a, b in pairs]
+    separated = [bt > 0.5 * (within[a] + within[b]) for bt, (a, b) in zip(between, pairs)]
+    return {"style_pairs_separated": float(np.mean(separated)),
+            "style_between_cm": 100 * float(np.median(between)),
+            "style_within_cm": 100 * float(np.mean(list(within.values())))}
+
+
+# --------------------------------------------------------------------------- the command
+
+TARGETS = (  # key, test, text
+    ("reversed_over_seed", lambda v: v >= 1.0, ">= 1.0"),
+    ("other_text_over_seed", lambda v: v >= 0.3, ">= 0.3"),
+    ("pause_over_speaking", lambda v: v <= 0.4, "<= 0.4"),
+    ("onset_correlation", lambda v: v >= 0.2, ">= 0.2"),
+    ("stride_autocorrelation", lambda v: v <= 0.3, "<= 0.3"),
+    ("above_head", lambda v: v <= 0.01, "<= 1 %"),
+    ("above_shoulder", lambda v: v <= 0.15, "<= 15 %"),
+    ("in_gesture_space", lambda v: v >= 0.6, ">= 60 %"),
+    ("jerk_ratio", lambda v: v <= 1.2, "<= 1.2"),
+    ("style_pairs_separated", lambda v: v > 0.5, "> 50 %"),
+)
+ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}"),
+        ("reversed_over_seed", "reversed speech / seed", "{:.2f}"),
+        ("other_speech_over_seed", "other speech / seed", "{:.2f}"),
+        ("other_text_over_seed", "other transcript / seed", "{:.2f}"),
+        ("pause_over_speaking", "wrist speed in a pause / speaking", "{:.2f}"),
+        ("onset_correlation", "onset correlation", "{:.3f}"),
+        ("onset_correlation_other_speech", "  against another clip's onsets", "{:.3f}"),
+        ("beat_consistency", "beat consistency", "{:.3f}"),
+        ("beat_consistency_random_onsets", "  with random onsets", "{:.3f}"),
+        ("stride_autocorrelation", "wrist height autocorrelation at 2 s", "{:.2f}"),
+        ("above_head", "frames, a wrist above the head", "{:.1%}"),
+        ("above_shoulder", "frames, a wrist above its shoulder", "{:.1%}"),
+        ("in_gesture_space", "frames, a wrist in the gesture space", "{:.1%}"),
+        ("jerk_ratio", "jerk / training motion's", "{:.2f}"),
+        ("join_jerk_ratio", "jerk at window joins / elsewhere", "{:.2f}"),
+        ("style_pairs_separated", "style pairs further apart than takes", "{:.0%}"),
+        ("style_between_cm", "  median distance between styles (cm)", "{:.2f}"),
+        ("style_within_cm", "  mean distance between takes (cm)", "{:.2f}"))
+
+
+def markdown(results: dict) -> str:
+    """results: column name -> figures dict."""
+    cols = list(results)
+    lines = ["| figure | " + " | ".join(cols) + " | target |",
+             "|---|" + "---:|" * len(cols) + "---|"]
+    targets = {k: t for k, _, t in TARGETS}
+    for key, label, fmt in ROWS:
+        cells = []
+        for c in cols:
+            v = results[c].get(key, float("nan"))
+            cells.append("-" if v is None or (isinstance(v, float) and np.isnan(v))
+                         else fmt.format(v))
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {targets.get(key, '')} |")
+    return "\n".join(lines)
+
+
+def check_targets(fig: dict) -> dict:
+    return {k: bool(test(fig[k])) for k, test, _ in TARGETS if k in fig}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="python -m model_runtime.evaluation.gesture_figures",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", action="append", default=[],
+                   help="weights to score (NAME=PATH or PATH; repeat for several)")
+    p.add_argument("--rules", action="store_true", help="also score the rule-based baseline")
+    p.add_argument("--corpus", help="corpus: held-out voices and the jerk reference")
+    p.add_argument("--speech", default=str(Path(__file__).resolve().parents[3] / "shared"
+                                           / "data" / "speech"), help="the shared speech folder")
+    p.add_argument("--motion", default=None, help="Bandai npz for --rules (default: shared)")
+    p.add_argument("--voices", type=int, default=13, help="held-out voice utterances")
+    p.add_argument("--takes", type=int, default=8)
+    p.add_argument("--styles", default="all", help="'all' or comma-separated style indices")
+    p.add_argument("--out", required=True)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    from ..weights import load_bundle
+
+    args = parse_args(argv)
+    log = lambda m: print(f"[figures] {m}", file=sys.stderr, flush=True)  # noqa: E731
+    try:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        sets = {"shared speech": shared_speech(args.speech)}
+        corpus = None
+        if args.corpus:
+            from ..corpus.store import Corpus
+            corpus = Corpus(args.corpus)
+            sets["held-out voices"] = heldout_voices(corpus, n=args.voices)
+        gens = {}
+        bundles = {}
+        for spec in args.model:
+            name, _, path = spec.rpartition("=")
+            bundles[name or Path(path).stem] = load_bundle(path)
+        for name, b in bundles.items():
+            gens[name] = NetworkGenerator(b)
+        any_bundle = next(iter(bundles.values()), None)
+        lengths = np.asarray((any_bundle.skeleton or {}).get("training_bone_lengths_m")
+                             or metrics.TED_BONE_LENGTHS, np.float32) if any_bundle else None
+        if args.rules:
+            from ..corpus import bandai
+            motion = args.motion or str(Path(args.speech).parent / "motion"
+                                        / "bandai_upper10_15fps.npz")
+            clips = bandai.load_npz_clips(motion)
+            styles = list(any_bundle.speakers) if any_bundle else sorted(
+                {c.style_label for c in clips})
+            gens["rules"] = RuleGenerator(clips, styles)
+            if lengths is None:
+                lengths = bandai.bone_lengths(clips)
+        if not gens:
+            raise S2AGInputError("nothing to score: give --model and/or --rules")
+        real = real_motion_jerk(corpus, lengths) if corpus else None
+        results = {}
+        for set_name, speeches in sets.items():
+            for name, gen in gens.items():
+                styles = (None if args.styles == "all"
+                          else [int(x) for x in args.styles.split(",")])
+                log(f"{name} on {set_name}: {len(speeches)} clips")
+                fig = figures(gen, speeches, lengths, args.takes, styles, real, log)
+                fig["targets_met"] = check_targets(fig)
+                results[f"{name} ({set_name})"] = fig
+        (out / "gesture_figures.json").write_text(json.dumps(results, indent=1))
+        table = markdown(results)
+        (out / "gesture_figures.md").write_text(table + "\n")
+        print(table)
+    except S2AGInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
