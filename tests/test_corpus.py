@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The corpus builder: BVH reader vs the reference FK, TTS timings, pairing, bad inputs."""
+"""The corpus builder: BVH reader vs the reference FK, TTS timings, composition, bad inputs."""
 
 import json
 import shutil
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from model_runtime import mfcc
-from model_runtime.corpus import bandai, build, pairing, prosody, speech_sources, tts
+from model_runtime.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
+                                  speech_sources, tts)
 from model_runtime.corpus.store import WINDOW_SAMPLES, Corpus
 from model_runtime.errors import S2AGInputError
 from model_runtime.text import tokenize
@@ -85,32 +86,118 @@ def test_transcript_that_cannot_fit_is_rejected(data_dir):
         speech_sources.check_fits(tokenize("and the word " * 120), clip.wav16k, "x.wav")
 
 
-# --------------------------------------------------------------------------- pairing
+# --------------------------------------------------------------------------- composition
 
 
-def test_warp_speeds_stay_in_bounds_and_strokes_meet_peaks():
+def test_anchors_put_peaks_on_strokes_with_speeds_in_bounds():
     peaks = np.array([10, 22, 31, 47, 60, 75])
     strokes = np.array([8, 20, 35, 41, 58, 70, 85, 99])
-    at = pairing.warp_map(peaks, strokes, 90, 130, 1.0)
-    speed = np.diff(at)
-    assert speed.min() >= pairing.MIN_SPEED - 1e-9 and speed.max() <= pairing.MAX_SPEED + 1e-9
-    hit = [p for p in peaks if np.min(np.abs(at[p] - strokes)) < 1e-6]
+    chain = compose.anchors(peaks, strokes, 90, 110, 1.2)
+    assert chain[0] == (0, 0) and chain[-1] == (89, 109)
+    rate = np.ones(90)
+    rate[40:50] = compose.PAUSE_RATE
+    at = compose.warp(chain, rate)
+    assert len(at) == 90 and np.all(np.diff(at) >= 0)
+    for (t0, s0), (t1, s1) in zip(chain[:-1], chain[1:]):
+        assert compose.MIN_SPEED <= (s1 - s0) / (t1 - t0) <= compose.MAX_SPEED
+    hit = [p for p in peaks if np.min(np.abs(at[p] - strokes)) < 1e-9]
     assert len(hit) >= 4
+    # inside a silent stretch the source barely advances: a hold
+    inside = np.diff(at)[41:49]
+    assert inside.max() < 0.5 * np.diff(at)[:40].mean()
 
 
-def test_pairing_follows_arousal(data_dir):
+def test_gesture_space_keeps_arms_whole_and_in_front(data_dir):
+    clips = bandai.load_npz_clips(data_dir / "motion" / "bandai_upper10_15fps.npz")
+    raise_clip = next(c for c in clips if c.content == "raise-up-both-hands")
+    src = raise_clip.positions
+    out = gesture_space.into_gesture_space(src, gesture_space.source_rest(src))
+    for s, e, w, _ in gesture_space.ARMS:
+        for a, b in ((s, e), (e, w)):
+            length = np.linalg.norm(out[:, b] - out[:, a], axis=-1)
+            assert np.ptp(length) < 1e-4
+    # the captured hands go over the head; moved, they stay below the shoulders and in front
+    assert (src[:, [6, 9], 1] < src[:, [3], 1]).any()
+    assert (out[:, [6, 9], 1] > out[:, [4, 7], 1] - 0.02).all()
+    assert (out[:, [6, 9], 2] > 0.05).all()
+    # and still move when the captured ones do: the raise is a stroke, not a freeze
+    assert np.ptp(out[:, 9, 1]) > 0.1
+
+
+@pytest.fixture(scope="module")
+def unit_pool(data_dir):
     clips = bandai.load_npz_clips(data_dir / "motion" / "bandai_upper10_15fps.npz")[:600]
-    pool = pairing.MotionPool.of(clips)
+    return compose.UnitPool.of(clips)
+
+
+@pytest.fixture(scope="module")
+def two_sentences():
+    """Two spoken sentences with two seconds of digital silence between them."""
+    voice = tts.Voice("en-us", "m2", rate=190)
+    a = tts.synthesize("We did it, the bridge is finally open for everyone!", voice)
+    b = tts.synthesize("Tomorrow we will walk across it together.", voice)
+    gap = np.zeros(32000, np.float32)
+    wav = np.concatenate([a.wav16k, gap, b.wav16k])
+    shift = (len(a.wav16k) + len(gap)) / 16000
+    words = list(a.words) + [type(w)(w.word, w.start + shift, w.end + shift) for w in b.words]
+    return wav, words, len(a.wav16k) / 16000, shift
+
+
+def test_composition_rests_in_silence_and_gestures_in_speech(unit_pool, two_sentences):
+    wav, words, silence_start, silence_end = two_sentences
+    sp = prosody.speech_prosody(wav, words)
+    c = compose.compose(sp, 0.6, unit_pool, np.random.default_rng(1))
+    speed = prosody.wrist_speed(c.positions)
+    t = np.arange(len(speed)) / 15
+    last_word = max(w.end for w in words if w.start < silence_start)
+    pause = (t > last_word + 0.5) & (t < silence_end - 0.4)
+    speaking = (t > 0.5) & (t < last_word)
+    assert pause.sum() > 10
+    assert speed[pause].mean() < 0.1 * speed[speaking].mean()
+    assert speed[pause][4:].max() < 1e-6           # then the hands hold still at rest
+    assert 0.1 < c.rest_share < 0.6
+    w = c.positions[:, [6, 9]]
+    assert (w[..., 1] > c.positions[:, [3], 1]).all()          # never above the head
+    inside = ((w[..., 1] >= c.positions[:, [1], 1]) & (w[..., 1] <= 0.2)
+              & (np.abs(w[..., 0]) <= 0.45)).any(-1)
+    assert inside.mean() > 0.9
+    # the same draw on the same speech is the same motion; the speech reversed is not
+    again = compose.compose(sp, 0.6, unit_pool, np.random.default_rng(1))
+    np.testing.assert_array_equal(again.positions, c.positions)
+    rev = compose.compose(prosody.speech_prosody(wav[::-1].copy(), words), 0.6, unit_pool,
+                          np.random.default_rng(1), style=c.style)
+    assert np.abs(rev.positions - c.positions).mean() > 0.01
+
+
+def test_composition_follows_arousal(unit_pool, two_sentences):
+    wav, words, _, _ = two_sentences
+    sp = prosody.speech_prosody(wav, words)
     rng = np.random.default_rng(0)
-    u = tts.synthesize("We did it, the bridge is finally open! Everyone, raise your hands!",
-                       tts.Voice("en-us", "m2", rate=200))
-    sp = prosody.speech_prosody(u.wav16k, u.words)
-    energy = {}
-    for a in (0.05, 0.95):
-        speeds = [prosody.wrist_speed(pairing.pair(sp, a, pool, rng).positions).mean()
-                  for _ in range(12)]
-        energy[a] = np.mean(speeds)
+    energy = {a: np.mean([prosody.wrist_speed(compose.compose(sp, a, unit_pool, rng,
+                                                              style="d2-hdrA/active")
+                                              .positions).mean() for _ in range(8)])
+              for a in (0.05, 0.95)}
     assert energy[0.95] > energy[0.05]
+
+
+def test_pauses_are_lengthened_at_the_speech_own_silences(two_sentences):
+    wav, words, silence_start, silence_end = two_sentences
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # the share is random: some draw lengthens the long pause
+        out, moved = pauses.lengthen_pauses(wav, words, rng)
+        if len(out) > len(wav):
+            break
+    extra = (len(out) - len(wav)) / 16000
+    assert pauses.EXTRA_S[0] - 1e-3 <= extra
+    assert [w.word for w in moved] == [w.word for w in words]
+    # words keep their order and lengths; the ones after an added pause move by it
+    for a, b in zip(words, moved):
+        assert b.end - b.start == pytest.approx(a.end - a.start)
+        assert b.start >= a.start
+    assert moved[-1].start - words[-1].start == pytest.approx(extra, abs=1e-4)
+    # what was added is silence (espeak-ng's own floor is digital zero)
+    n_before = int(silence_start * 16000)
+    assert np.abs(out[n_before:n_before + 16000]).max() < 1e-3
 
 
 # --------------------------------------------------------------------------- the builder
@@ -184,7 +271,9 @@ def test_corpus_windows_are_ready_for_training(tiny_corpus):
     norms = np.linalg.norm((w["target"] + mean).reshape(n, 34, 9, 3), axis=-1)
     np.testing.assert_allclose(norms, 1.0, atol=1e-4)
     assert (w["speaker"] >= 0).all() and w["speaker"].max() < len(m["speakers"])
-    assert w["words"].max() < len(m["vocab"]) and ((w["words"] > 0).sum(1) >= 2).all()
+    assert w["words"].max() < len(m["vocab"])
+    # windows without words are kept (pauses), most windows hold some
+    assert ((w["words"] > 0).sum(1) >= 2).mean() > 0.5
     wave = tiny_corpus.wave()
     k = n // 2
     clip = wave[w["wave_start"][k]:w["wave_start"][k] + WINDOW_SAMPLES] / 32768.0

@@ -80,20 +80,20 @@ class Speech:
 
 
 def shared_speech(speech_dir) -> list[Speech]:
-    """The shared clips with their transcripts (word timings where the clip has them,
-    otherwise the transcript aligned to the audio as the add-on aligns it)."""
-    from .. import align, audio
+    """The speech clips of a folder (WAV with its .txt transcript; word timings from a .json
+    forced alignment beside it, else the transcript aligned to the audio), as the corpus
+    reads them; clips that cannot be read are skipped with their reason."""
+    from ..corpus import speech_sources
 
-    speech_dir = Path(speech_dir)
-    manifest = json.loads((speech_dir / "manifest.json").read_text(encoding="utf-8"))
     out = []
-    for clip in manifest["clips"]:
-        wav = audio.load_speech(speech_dir / clip["path"])[0]
-        if clip.get("words"):
-            words = [TimedWord(w["word"].lower(), w["start"], w["end"]) for w in clip["words"]]
-        else:
-            words = align.align_words(clip["transcript"], wav)
-        out.append(Speech(clip["id"], wav, words))
+    for path in speech_sources.find_clips(speech_dir):
+        try:
+            c = speech_sources.load_clip(path)
+        except S2AGInputError as exc:
+            print(f"[figures] skipped {exc}", file=sys.stderr)
+            continue
+        out.append(Speech(path.stem, c.wav16k, [TimedWord(w.word, w.start, w.end)
+                                                for w in c.words]))
     return out
 
 

@@ -1,0 +1,99 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The gesture figures (does the motion follow the speech?) and the bundled model's score."""
+
+import numpy as np
+import pytest
+
+from model_runtime.evaluation import gesture_figures as gf
+from model_runtime.skeleton import TED_MEAN_DIR_VEC, dir_vec_to_pose
+from model_runtime.text import TimedWord
+
+LENGTHS = np.array([0.164, 0.064, 0.18, 0.108, 0.243, 0.222, 0.108, 0.243, 0.222], np.float32)
+
+
+def _pose(wrist_y: float, wrist_x: float = 0.2) -> np.ndarray:
+    j = dir_vec_to_pose(TED_MEAN_DIR_VEC[None], LENGTHS)[0].copy()
+    j[[6, 9], 1] = wrist_y
+    j[6, 0], j[9, 0] = -wrist_x, wrist_x
+    return j
+
+
+def test_gesture_space_counts_each_zone():
+    head_top_y = _pose(0)[3, 1]
+    frames = np.stack([_pose(head_top_y - 0.05),    # over the head (and the shoulder)
+                       _pose(-0.15),                # above the shoulder, below the head
+                       _pose(0.1),                  # in front of the belly: in the box
+                       _pose(0.4),                  # hanging far below the box
+                       _pose(0.1, wrist_x=0.6)])    # far out to the side
+    g = gf.gesture_space(frames)
+    assert g["above_head"] == pytest.approx(0.2)
+    assert g["above_shoulder"] == pytest.approx(0.4)
+    assert g["in_gesture_space"] == pytest.approx(0.4)  # the shoulder-high one is in too
+
+
+def test_jerk_of_a_cubic_and_the_join_frames():
+    t = np.arange(40) / gf.FPS
+    j = np.zeros((40, 10, 3))
+    j[:, [6, 9], 0] = (t ** 3)[:, None]       # x''' = 6 m/s^3
+    np.testing.assert_allclose(gf.jerk(j), 6.0, rtol=1e-6)
+    hit = gf._join_frames(70)
+    assert hit[27:34].all() and hit[57:64].all() and not hit[:27].any() and not hit[34:57].any()
+
+
+def test_style_separation_sees_styles_apart_and_takes_together():
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(10, 3))
+    apart = {s: base + 0.1 * s + 0.001 * rng.normal(size=(4, 10, 3)) for s in range(3)}
+    r = gf.style_separation(apart, ["a", "b", "c"])
+    assert r["style_pairs_separated"] == 1.0 and r["style_between_cm"] > r["style_within_cm"]
+    alike = {s: base + 0.05 * rng.normal(size=(4, 10, 3)) for s in range(3)}
+    assert gf.style_separation(alike, ["a", "b", "c"])["style_pairs_separated"] < 0.5
+
+
+def test_helpers_fit_and_stretch():
+    wav = np.arange(10, dtype=np.float32)
+    np.testing.assert_array_equal(gf.fitted(wav, 25)[10:20], wav)
+    words = [TimedWord("a", 0.0, 0.5), TimedWord("b", 0.5, 1.0)]
+    assert gf.stretched(words, 3.0)[-1].end == pytest.approx(3.0)
+    assert gf.pearson(np.arange(5.0), 2 * np.arange(5.0) + 1) == pytest.approx(1.0)
+
+
+class _Scripted:
+    """A generator whose motion is a function of the speech's loudness: it follows the
+    speech by construction, so every speech-dependence figure must come out high."""
+
+    styles = ["only"]
+    windows = False
+
+    def __call__(self, wav, words, style, seed, k):
+        n = int(np.ceil(len(wav) / gf.SR * gf.FPS))
+        frame = np.array_split(np.abs(wav), n)
+        loud = np.array([f.mean() if f.size else 0.0 for f in frame])
+        loud = loud / (loud.max() + 1e-9)
+        d = np.tile(TED_MEAN_DIR_VEC, (k, n, 1)).reshape(k, n, 9, 3)
+        d[..., 5, 1] -= 1.5 * loud[None, :, None].squeeze(-1)   # forearm lifts with loudness
+        d[..., 8, 1] -= 1.5 * loud[None, :, None].squeeze(-1)
+        d += 0.002 * np.random.default_rng(seed).normal(size=d.shape)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        return d.reshape(k, n, 27).astype(np.float32)
+
+
+def _speech(seconds, seed):
+    rng = np.random.default_rng(seed)
+    n = int(seconds * gf.SR)
+    env = np.repeat(rng.uniform(0, 1, int(seconds * 4)) > 0.4, n // int(seconds * 4) + 1)[:n]
+    wav = (0.3 * env * np.sin(np.arange(n) * 0.07) * rng.uniform(0.5, 1, n)).astype(np.float32)
+    words = [TimedWord(f"w{i}", i * 0.5, i * 0.5 + 0.4) for i in range(int(seconds * 2) - 1)]
+    return gf.Speech(f"s{seed}", wav, words)
+
+
+def test_figures_of_a_generator_that_follows_the_speech():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    fig = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real_jerk=1.0)
+    assert fig["reversed_over_seed"] > 5 and fig["other_speech_over_seed"] > 5
+    assert fig["other_text_over_seed"] < 0.5          # it does not read the words
+    assert fig["pause_over_speaking"] < 0.4           # digital silence: little motion
+    assert fig["onset_correlation"] > fig["onset_correlation_other_speech"]
+    assert 0 <= fig["in_gesture_space"] <= 1 and fig["jerk_ratio"] > 0
+    assert set(gf.check_targets(fig)) == {k for k, _, _ in gf.TARGETS}
+    assert "reversed speech / seed" in gf.markdown({"scripted": fig})
