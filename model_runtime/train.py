@@ -279,11 +279,33 @@ def parse_args(argv=None):
                          "the lowest validation Huber loss")
     ap.add_argument("--select-only", action="store_true",
                     help="no training: only --select-best over the bundles already in --out")
+    ap.add_argument("--select-by", choices=("huber", "figures"), default="huber",
+                    help="figures: the most gesture-figure targets met (does the motion follow "
+                         "the speech, rest in pauses, stay in the gesture space; a quick set of "
+                         "the shared speech, 4 styles, 4 takes), ties broken by validation "
+                         "Huber; huber: the lowest validation Huber only")
     return ap.parse_args(argv)
 
 
+def figure_targets_met(path: Path) -> int:
+    """How many gesture-figure targets a bundle meets on a quick set (the shared speech,
+    4 styles spread over the list, 4 takes)."""
+    from .evaluation import gesture_figures as gf
+    from .weights import load_bundle
+
+    bundle = load_bundle(path)
+    gen = gf.NetworkGenerator(bundle)
+    styles = sorted({round(i * (len(gen.styles) - 1) / 3) for i in range(4)})
+    lengths = np.asarray(bundle.skeleton.get("training_bone_lengths_m"), np.float32)
+    fig = gf.figures(gen, gf.shared_speech(gf.DEFAULT_SPEECH), lengths, 4, styles)
+    met = gf.check_targets(fig)
+    print(f"[select] {path.name}: {sum(met.values())} targets met "
+          f"({', '.join(k for k, v in met.items() if v)})", file=sys.stderr)
+    return sum(met.values())
+
+
 def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
-                device: str = "cpu") -> dict:
+                device: str = "cpu", by: str = "huber") -> dict:
     """Model selection on the validation split: score every model*.safetensors of a run by
     its validation Huber loss (mean style, no noise) and copy the best to `final`."""
     from .model_torch import PoseGenerator
@@ -302,10 +324,16 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
         holder.gen = load_tensors(PoseGenerator(bundle.config), bundle.generator).to(device)
         scores[path.name] = validation_huber(holder, data)
         print(f"[select] {path.name}: {split} huber {scores[path.name]:.5f}", file=sys.stderr)
-    best = min(scores, key=scores.get)
+    rule = f"lowest {split} Huber of {len(scores)} bundles"
+    rank = {name: (0, h) for name, h in scores.items()}
+    if by == "figures":
+        met = {name: figure_targets_met(out / name) for name in scores}
+        rank = {name: (-met[name], h) for name, h in scores.items()}
+        rule = f"most gesture-figure targets met, then {rule}"
+        print(f"[select] targets met: {met}", file=sys.stderr)
+    best = min(rank, key=rank.get)
     bundle = load_bundle(out / best)
-    bundle.provenance = dict(bundle.provenance, selected_from=best,
-                             selection=f"lowest {split} Huber of {len(scores)} bundles",
+    bundle.provenance = dict(bundle.provenance, selected_from=best, selection=rule,
                              selection_scores=scores, val_huber=scores[best])
     save_bundle(bundle, final, overwrite=True)
     (out / "selection.json").write_text(json.dumps({"best": best, "scores": scores,
@@ -318,7 +346,8 @@ def run(args) -> dict:
     torch.set_num_threads(max(1, args.threads))
     if args.select_only:
         final = Path(args.final) if args.final else Path(args.out) / "model.safetensors"
-        return select_best(Path(args.out), Corpus(args.corpus), final, args.val_split)
+        return select_best(Path(args.out), Corpus(args.corpus), final, args.val_split,
+                           by=args.select_by)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise S2AGInputError("--device cuda asked for, but this torch has no CUDA device")
     out = Path(args.out)
@@ -431,7 +460,7 @@ def run(args) -> dict:
             # the final model joins the candidates
             save_bundle(bundle, out / "model.safetensors", overwrite=True)
         summary["selection"] = select_best(out, corpus, bundle_path, args.val_split,
-                                           args.device)
+                                           args.device, args.select_by)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     print(f"[train] {stop_reason}: {step} steps in {_hms(wall)}, val huber {final_val:.5f}; "
           f"wrote {bundle_path}", file=sys.stderr, flush=True)

@@ -290,3 +290,30 @@ def test_utterances_round_trip(tiny_corpus):
     assert abs(len(u["wav16k"]) / 16000 - rec["seconds"]) < 1e-3
     assert len(u["dir_vec"]) == int(len(u["wav16k"]) / 16000 * 15)
     json.dumps(tiny_corpus.manifest)  # plain JSON all through
+
+
+def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, capsys):
+    """The evaluation of the gesture figures, end to end: the bundled weights and the
+    rule-based baseline on the speech of a folder (its bad files named and skipped) and on
+    the corpus' held-out voices, the jerk against the corpus' own motion."""
+    from model_runtime.evaluation import gesture_figures
+    from model_runtime.generate import DEFAULT_WEIGHTS
+
+    out = tmp_path / "figures"
+    argv = ["--model", f"bundled={DEFAULT_WEIGHTS}", "--rules", "--corpus",
+            str(tiny_corpus.root), "--speech", str(tiny_data / "speech"),
+            "--motion", str(tiny_data / "motion" / "bandai_upper10_15fps.npz"),
+            "--styles", "0", "--takes", "2", "--voices", "2", "--out", str(out)]
+    assert gesture_figures.main(argv) == 0
+    captured = capsys.readouterr()
+    assert "corrupt.wav" in captured.err and "reversed speech / seed" in captured.out
+    results = json.loads((out / "gesture_figures.json").read_text())
+    assert set(results) == {f"{m} ({s})" for m in ("bundled", "rules")
+                            for s in ("shared speech", "held-out voices")}
+    for fig in results.values():
+        assert fig["seed_wrist_cm"] >= 0 and fig["jerk_ratio"] > 0
+        assert 0 <= fig["in_gesture_space"] <= 1
+        assert set(fig["targets_met"]) == {k for k, _, _ in gesture_figures.TARGETS}
+    # the rules rest in the pause by construction
+    assert results["rules (shared speech)"]["pause_over_speaking"] < 0.6
+    assert (out / "gesture_figures.md").read_text().startswith("| figure |")

@@ -63,6 +63,7 @@ PAUSE_SETTLE_S = 0.4
 STRIDE_FRAMES = synthesis.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
+DEFAULT_SPEECH = Path(__file__).resolve().parents[3] / "shared" / "data" / "speech"
 
 
 @dataclass
@@ -440,8 +441,7 @@ def parse_args(argv=None):
                    help="weights to score (NAME=PATH or PATH; repeat for several)")
     p.add_argument("--rules", action="store_true", help="also score the rule-based baseline")
     p.add_argument("--corpus", help="corpus: held-out voices and the jerk reference")
-    p.add_argument("--speech", default=str(Path(__file__).resolve().parents[3] / "shared"
-                                           / "data" / "speech"), help="the shared speech folder")
+    p.add_argument("--speech", default=str(DEFAULT_SPEECH), help="the shared speech folder")
     p.add_argument("--motion", default=None, help="Bandai npz for --rules (default: shared)")
     p.add_argument("--voices", type=int, default=13, help="held-out voice utterances")
     p.add_argument("--takes", type=int, default=8)
