@@ -145,11 +145,12 @@ def phrases(voiced: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in runs if b - a >= 2]
 
 
-def unit_spans(voiced: np.ndarray, level: np.ndarray | None = None) -> list[tuple[int, int]]:
-    """[start, end) of each gesture unit: phrases widened by preparation and retraction,
-    merged when they would leave too little rest between them; units longer than
-    `MAX_UNIT` split where the speech is quietest (`level`), so a long phrase carries
-    several gestures instead of one long hold."""
+def unit_spans(voiced: np.ndarray, level: np.ndarray | None = None) -> list[tuple]:
+    """(start, end, joined_before, joined_after) of each gesture unit: phrases widened by
+    preparation and retraction, merged when they would leave too little rest between them;
+    units longer than `MAX_UNIT` split where the speech is quietest (`level`), so a long
+    phrase carries several gesture phrases; those join each other without going back to
+    rest (the flags say which ends join a neighbour)."""
     n = len(voiced)
     spans = []
     for a, b in phrases(voiced):
@@ -161,7 +162,8 @@ def unit_spans(voiced: np.ndarray, level: np.ndarray | None = None) -> list[tupl
     level = np.zeros(n) if level is None else np.asarray(level, float)
     out = []
     for a, b in spans:
-        out += _split(a, b, level)
+        parts = _split(a, b, level)
+        out += [(x, y, i > 0, i < len(parts) - 1) for i, (x, y) in enumerate(parts)]
     return out
 
 
@@ -170,6 +172,21 @@ def _split(a: int, b: int, level: np.ndarray) -> list[tuple[int, int]]:
         return [(a, b)]
     cut = a + MIN_UNIT + int(np.argmin(level[a + MIN_UNIT:b - MIN_UNIT + 1]))
     return _split(a, cut, level) + _split(cut, b, level)
+
+
+def _held_part(src: np.ndarray, keep_start: bool, keep_end: bool) -> np.ndarray:
+    """The clip without its preparation (unless keep_start) and retraction (unless
+    keep_end): cut at the slowest frame after the first stroke / before the last, where the
+    hands are up and nearly still, so a neighbouring gesture phrase can take over there."""
+    speed = prosody.wrist_speed(src)
+    strokes = prosody.strokes(speed)
+    a, b = 0, len(src)
+    if len(strokes) >= 2:
+        if not keep_start:
+            a = int(strokes[0] + np.argmin(speed[strokes[0]:strokes[1] + 1]))
+        if not keep_end:
+            b = int(strokes[-2] + np.argmin(speed[strokes[-2]:strokes[-1] + 1])) + 1
+    return src[a:b] if b - a >= 8 else src
 
 
 def anchors(peaks: np.ndarray, strokes: np.ndarray, n_out: int, n_src: int,
@@ -279,24 +296,32 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
     base_amp = pool.amplitude[style] * (0.75 + 0.5 * arousal)
     flux = _smooth(np.clip(speech.onset.astype(np.float64), 0.0, 1.0), 3)
     names, in_unit = [], np.zeros(n, bool)
-    for a, b in unit_spans(voiced, level):
+    for a, b, joined_before, joined_after in unit_spans(voiced, level):
+        a = max(a - JOIN, 0) if joined_before else a   # overlap the phrase before
         length = b - a
         pieces, used = _draw_clips(pool, style, length * speed, arousal, rng)
         names += used
-        src = _join([p for p, _ in pieces])
-        rest = pieces[0][1]
+        whole = _join([p for p, _ in pieces])
+        src = _held_part(whole, not joined_before, not joined_after)
         strokes = prosody.strokes(prosody.wrist_speed(src))
         peaks = np.asarray([p - a for p in speech.peaks if a <= p < b])
         rate = np.where(voiced[a:b], ONSET_RATE[0] + ONSET_RATE[1] * flux[a:b], PAUSE_RATE)
-        rate[:PREP] = rate[-RETRACT:] = 1.0   # preparation and retraction move
+        if not joined_before:
+            rate[:PREP] = 1.0       # preparation and retraction move
+        if not joined_after:
+            rate[-RETRACT:] = 1.0
         chain = anchors(peaks, strokes, length, len(src), speed)
         moved = resample(src, warp(chain, rate))
         amp = base_amp * (0.7 + 0.6 * level[a:b])
-        unit = gesture_space.into_gesture_space(moved, rest, amplitude=amp)
+        unit = gesture_space.into_gesture_space(moved, pieces[0][1], amplitude=amp,
+                                                rest_frame=whole[0])
         j = min(JOIN + 1, length // 2)
-        ramp = np.clip(np.minimum(np.arange(length) + 1, length - np.arange(length)) / j,
-                       0.0, 1.0)[:, None, None]
-        out[a:b] = rest_pose * (1 - ramp) + unit * ramp
+        fade_in = np.minimum((np.arange(length) + 1) / j, 1.0)
+        fade_out = np.ones(length) if joined_after else np.minimum(
+            (length - np.arange(length)) / j, 1.0)
+        ramp = np.minimum(fade_in, fade_out)[:, None, None]
+        # from rest, or from the phrase before where this one takes over from it
+        out[a:b] = out[a:b] * (1 - ramp) + unit * ramp
         in_unit[a:b] = True
     positions = out.astype(np.float32)
     dir_vec, _ = pose_to_dir_vec(positions)

@@ -63,17 +63,17 @@ def two_bone_elbow(shoulder, wrist, upper, fore, pole):
 
 
 def into_gesture_space(positions: np.ndarray, rest: np.ndarray,
-                       amplitude: np.ndarray | float = 1.0) -> np.ndarray:
+                       amplitude: np.ndarray | float = 1.0, rest_frame=None) -> np.ndarray:
     """(T, 10, 3) captured joints -> the same motion with the arms in the gesture space.
 
-    `rest` is `source_rest` of the clip (its arms hanging); `amplitude` (scalar or (T,))
-    scales the excursion, so loud passages gesture larger."""
+    `rest` is `source_rest` of the clip (its arms hanging) and `rest_frame` the clip's rest
+    frame (default: the first of `positions`); `amplitude` (scalar or (T,)) scales the
+    excursion, so loud passages gesture larger."""
     pos = np.array(positions, np.float64)
-    amp = np.broadcast_to(np.asarray(amplitude, np.float64),
-                          (len(pos),))[:, None]
+    amp = np.broadcast_to(np.asarray(amplitude, np.float64), (len(pos),))[:, None]
     out = pos.copy()
     neck = pos[:, 1]
-    first = pos[0]
+    first = pos[0] if rest_frame is None else np.asarray(rest_frame, np.float64)
     for k, (s, e, w, sign) in enumerate(ARMS):
         upper = np.linalg.norm(pos[:, e] - pos[:, s], axis=-1).mean()
         fore = np.linalg.norm(pos[:, w] - pos[:, e], axis=-1).mean()
