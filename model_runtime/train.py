@@ -25,7 +25,9 @@ import argparse
 import csv
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -341,8 +343,19 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
     return {"best": best, "scores": scores}
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM (kill, a batch system's stop) ends a run as Ctrl-C does: checkpoint, bundle,
+    summary. A background job started from a script ignores SIGINT, so this is its stop."""
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, stop)
+
+
 def run(args) -> dict:
     t0 = time.time()
+    _stop_on_sigterm()
     torch.set_num_threads(max(1, args.threads))
     if args.select_only:
         final = Path(args.final) if args.final else Path(args.out) / "model.safetensors"

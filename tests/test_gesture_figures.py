@@ -97,3 +97,29 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert 0 <= fig["in_gesture_space"] <= 1 and fig["jerk_ratio"] > 0
     assert set(gf.check_targets(fig)) == {k for k, _, _ in gf.TARGETS}
     assert "reversed speech / seed" in gf.markdown({"scripted": fig})
+
+
+# Set from the shipped weights' own figures on this subset (see the model card), with a
+# margin: a model that stops following the speech falls far below them (the weights shipped
+# before, which ignored the speech, score 0.4 and 1.0 here).
+REVERSED_OVER_SEED_MIN = 1.0
+PAUSE_OVER_SPEAKING_MAX = 0.6
+
+
+def test_the_bundled_model_follows_the_speech(data_dir):
+    """Fails if the shipped weights stop following the speech: reversing the speech must
+    move the wrists more than another noise seed does, and the hands must slow down in a
+    pause. Through `generate.generate`, as the add-on runs the model."""
+    from model_runtime.generate import DEFAULT_WEIGHTS
+    from model_runtime.weights import load_bundle
+
+    bundle = load_bundle(DEFAULT_WEIGHTS)
+    gen = gf.NetworkGenerator(bundle)
+    clips = {s.name: s for s in gf.shared_speech(data_dir / "speech")}
+    pick = [clips[n] for n in ("LJ001-0001", "LJ001-0003",
+                               "sense_and_sensibility_01_austen_64kb-0870")]
+    lengths = np.asarray(bundle.skeleton["training_bone_lengths_m"], np.float32)
+    n = len(bundle.speakers)
+    fig = gf.figures(gen, pick, lengths, takes=4, styles=[0, n // 2, n - 1])
+    assert fig["reversed_over_seed"] >= REVERSED_OVER_SEED_MIN, fig
+    assert fig["pause_over_speaking"] <= PAUSE_OVER_SPEAKING_MAX, fig
