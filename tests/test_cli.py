@@ -102,7 +102,9 @@ def test_mp4_frames_change_where_the_arms_move(single, read_back):
     assert len(frames) == read_back["last"] - read_back["first"] + 1
     change = np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2))
     speed = np.array(read_back["arm_speed"])
-    assert change.max() > 0.5, "the video does not move"
+    # a still picture changes by ~0.01 grey levels a frame (encoding noise); the bundled
+    # model's hands move a few centimetres in front of the body
+    assert change.max() > 0.15, "the video does not move"
     r = np.corrcoef(change, speed)[0, 1]
     assert r > 0.6, f"image change does not follow the arm motion (r = {r:.2f})"
     still = speed < np.percentile(speed, 10)

@@ -99,9 +99,8 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert "reversed speech / seed" in gf.markdown({"scripted": fig})
 
 
-# Set from the shipped weights' own figures on this subset (see the model card), with a
-# margin: a model that stops following the speech falls far below them (the weights shipped
-# before, which ignored the speech, score 0.4 and 1.0 here).
+# Set from the shipped weights' own figures on this subset with a margin: they score 1.77
+# and 0.36 here; the weights shipped before, which ignored the speech, 0.09 and 1.02.
 REVERSED_OVER_SEED_MIN = 1.0
 PAUSE_OVER_SPEAKING_MAX = 0.6
 
@@ -113,8 +112,12 @@ def test_the_bundled_model_follows_the_speech(data_dir):
     from model_runtime.generate import DEFAULT_WEIGHTS
     from model_runtime.weights import load_bundle
 
+    from model_runtime import backend
+
     bundle = load_bundle(DEFAULT_WEIGHTS)
-    gen = gf.NetworkGenerator(bundle)
+    # the numpy engine, as inside Blender
+    gen = gf.NetworkGenerator(bundle, backend.load_engine(bundle.config, bundle.generator,
+                                                          prefer="numpy"))
     clips = {s.name: s for s in gf.shared_speech(data_dir / "speech")}
     pick = [clips[n] for n in ("LJ001-0001", "LJ001-0003",
                                "sense_and_sensibility_01_austen_64kb-0870")]
