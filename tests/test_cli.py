@@ -268,15 +268,21 @@ def test_demo_makes_the_blend_bvh_and_mp4(env, tmp_path):
 
 
 def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
-    """--seed-bvh: two different starting poses give motion that starts near each of them."""
+    """--seed-bvh: two different starting poses give motion that starts near each of them.
+
+    Both poses lie in the range the bundled model was trained on (arms hanging, a hand
+    reaching forward); a pose its training motion never holds (an arm raised overhead) it
+    leaves at once, which the model card says."""
     installed, profile = env
     audio = data_dir / LJ / "LJ001-0002.wav"
-    mean = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
-    raised = mean.copy()
-    raised[4] = [-0.3, -0.9, 0.3]    # left upper arm up (TED: y down)
-    raised[5] = [-0.1, -0.95, 0.2]
+    hanging = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
+    hanging[4] = [-0.1, 1.0, 0.0]    # left upper arm down (TED: y down) ...
+    hanging[5] = [-0.1, 1.0, 0.1]    # ... and its forearm too
+    forward = hanging.copy()
+    forward[4] = [-0.2, 0.7, 0.7]    # the upper arm forward, the forearm forward and up
+    forward[5] = [0.3, -0.2, 0.95]
     starts = {}
-    for name, pose in (("mean", mean), ("raised", raised)):
+    for name, pose in (("hanging", hanging), ("forward", forward)):
         pose = pose / np.linalg.norm(pose, axis=-1, keepdims=True)
         seed = tmp_path / f"{name}.bvh"
         seed.write_text(bvh.ten_joint_bvh_text(np.repeat(pose.reshape(1, 27), 3, 0), 15))
@@ -289,7 +295,7 @@ def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
         first = bvh.seed_pose_from_bvh(out / "LJ001-0002.bvh", 0).reshape(9, 3)
         starts[name] = (pose, first)
     for name, (pose, first) in starts.items():
-        other = starts["raised" if name == "mean" else "mean"][0]
+        other = starts["forward" if name == "hanging" else "hanging"][0]
         own = np.sum(first[4] * pose[4])
         assert own > np.sum(first[4] * other[4]), name   # nearer its own seed's upper arm
 

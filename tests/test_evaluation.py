@@ -336,7 +336,7 @@ def test_evaluation_cli_end_to_end(tiny_corpus, tmp_path, capsys):
         assert rows[name]["maje_mm"] > 0 and rows[name]["fgd"] >= 0
         assert rows[name]["beat_consistency"] >= 0
     curve = result["diversity_vs_variation"]["models"]["S2AG (model)"]
-    assert curve[0] == pytest.approx(0, abs=1e-6) and curve[1] > 0
+    assert curve[0] == pytest.approx(0, abs=1e-5) and curve[1] > 0   # mm: float round-off
     assert (out / "metrics.md").read_text().startswith("# Held-out evaluation")
     assert (out / "beat_plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "fgd_net.safetensors").is_file()
