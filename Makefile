@@ -4,6 +4,7 @@
 #   make test       ruff, then the test suite (sets up .venv and system packages first)
 #   make lint       ruff only
 #   make bench      the runtime benchmark
+#   make figures    the gesture figures of the bundled model and the rule baseline
 #   make extension  validate the manifest and build dist/s2ag-<version>.zip
 #   make clean      remove build outputs (keeps .venv; `make distclean` removes it too)
 
@@ -37,7 +38,7 @@ BLENDER_TAGS = $(call BPY_FILE,scripts/modules/_bpy_internal/extensions/tags.py)
 VENV_NP2 ?= .venv-numpy2
 NP2_STAMP := $(VENV_NP2)/.s2ag-numpy2
 
-.PHONY: venv sysdeps test lint demo bench extension clean distclean
+.PHONY: venv sysdeps test lint demo bench figures extension clean distclean
 
 venv: $(VENV_STAMP) $(NP2_STAMP)
 
@@ -86,6 +87,11 @@ demo: venv sysdeps
 
 bench: venv
 	$(PY) bench/bench_runtime.py
+
+# Does the bundled model follow the speech? Its gesture figures and the rule baseline's on the
+# shared speech, every style, 8 takes (about 10 minutes on 2 cores).
+figures: venv
+	$(PY) -m model_runtime.evaluation.gesture_figures --model bundled=model_runtime/weights/s2ag_compact.safetensors --rules --out out/figures
 
 extension: venv
 	$(PY) "$(BLENDER_EXT)" validate --valid-tags "$(BLENDER_TAGS)" .
