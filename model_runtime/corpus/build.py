@@ -66,7 +66,6 @@ HELDOUT_VARIANTS = ("f4", "m6", "grandma", "paul")
 HELDOUT_ACCENTS = ("en-029",)
 HELDOUT_REAL_SPEAKERS = ("librivox",)
 N_POSES, STRIDE, FPS, SR = 34, 10, 15, 16000
-MIN_WORDS_PER_WINDOW = 0
 LICENCE = ("CC BY-NC 4.0: the motion is Bandai-Namco-Research-Motiondataset (c) 2022 Bandai "
            "Namco Research Inc., non-commercial; speech: public-domain LibriVox/LJSpeech "
            "recordings and espeak-ng output of public-domain (CC0) text")
@@ -190,13 +189,11 @@ def windows_of(item: dict) -> dict:
     n = len(dir_vec)
     starts = [s for s in range(0, n - N_POSES + 1, STRIDE)]
     keep, word_rows = [], []
-    for s in starts:
-        t0, t1 = s / FPS, (s + N_POSES) / FPS
-        row = words_to_frames(item["words"], t0, t1, _VOCAB, N_POSES)
-        if np.count_nonzero(row) >= MIN_WORDS_PER_WINDOW and \
-                spine_lean_ok(positions[s:s + N_POSES]):
+    for s in starts:  # windows without words are kept: they teach the pauses
+        if spine_lean_ok(positions[s:s + N_POSES]):
             keep.append(s)
-            word_rows.append(row)
+            word_rows.append(words_to_frames(item["words"], s / FPS, (s + N_POSES) / FPS,
+                                             _VOCAB, N_POSES))
     if not keep:
         return {"n": 0}
     wave_starts = np.array([min(round(s * SR / FPS), len(wav)) for s in keep])
