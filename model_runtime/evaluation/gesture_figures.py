@@ -55,7 +55,7 @@ from . import metrics, speech_onsets
 
 FPS = synthesis.FPS
 SR = synthesis.SAMPLE_RATE
-WRISTS = (6, 9)
+WRISTS = metrics.WRIST_JOINTS
 SHOULDERS = (4, 7)
 NECK, HEAD_TOP = 1, 3
 PAUSE_S = 1.5
@@ -207,7 +207,7 @@ def wrist_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 def wrist_speed(j: np.ndarray) -> np.ndarray:
     """(..., T, 10, 3) -> (..., T) mean speed of the two wrists, m/s (frame 0 repeats 1)."""
-    v = np.linalg.norm(np.diff(j[..., list(WRISTS), :], axis=-3), axis=-1).mean(-1) * FPS
+    v = metrics.speed_envelope(j, FPS, WRISTS)
     return np.concatenate([v[..., :1], v], axis=-1)
 
 

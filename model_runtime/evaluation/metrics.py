@@ -77,9 +77,10 @@ def _same_shape(a, b) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- beats
 
 def speed_envelope(joints: np.ndarray, fps: float = FPS, which=ARM_JOINTS) -> np.ndarray:
-    """(T, 10, 3) joints -> (T - 1,) mean speed of the chosen joints, units per second."""
-    j = np.asarray(joints, np.float64)[:, list(which)]
-    return np.linalg.norm(np.diff(j, axis=0), axis=-1).mean(axis=1) * fps
+    """(..., T, 10, 3) joints -> (..., T - 1) mean speed of the chosen joints, units per
+    second."""
+    j = np.asarray(joints, np.float64)[..., list(which), :]
+    return np.linalg.norm(np.diff(j, axis=-3), axis=-1).mean(axis=-1) * fps
 
 
 def strict_local_minima(x: np.ndarray, order: int = BEAT_ORDER) -> np.ndarray:
