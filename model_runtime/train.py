@@ -289,34 +289,36 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def figure_targets_met(path: Path) -> int:
-    """How many gesture-figure targets a bundle meets on a quick set (the shared speech,
-    4 styles spread over the list, 4 takes)."""
+def figure_targets_met(bundle, name: str, speeches: list) -> int:
+    """How many gesture-figure targets a bundle meets on a quick set (`speeches`, 4 styles
+    spread over the list, 4 takes)."""
     from .evaluation import gesture_figures as gf
-    from .weights import load_bundle
 
-    bundle = load_bundle(path)
     gen = gf.NetworkGenerator(bundle)
     styles = sorted({round(i * (len(gen.styles) - 1) / 3) for i in range(4)})
     lengths = np.asarray(bundle.skeleton.get("training_bone_lengths_m"), np.float32)
-    fig = gf.figures(gen, gf.shared_speech(gf.DEFAULT_SPEECH), lengths, 4, styles)
-    met = gf.check_targets(fig)
-    print(f"[select] {path.name}: {sum(met.values())} targets met "
+    met = gf.check_targets(gf.figures(gen, speeches, lengths, 4, styles))
+    print(f"[select] {name}: {sum(met.values())} targets met "
           f"({', '.join(k for k, v in met.items() if v)})", file=sys.stderr)
     return sum(met.values())
 
 
 def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
                 device: str = "cpu", by: str = "huber") -> dict:
-    """Model selection on the validation split: score every model*.safetensors of a run by
-    its validation Huber loss (mean style, no noise) and copy the best to `final`."""
+    """Model selection: score every model*.safetensors of a run by its validation Huber
+    loss (mean style, no noise) and, with by="figures", by the gesture-figure targets it
+    meets on the shared speech (most targets first, then the lowest Huber); copy the best
+    to `final`."""
     from .model_torch import PoseGenerator
     from .weights import load_bundle
 
     candidates = sorted(out.glob("model*.safetensors"))
     if not candidates:
         raise S2AGInputError(f"{out}: no model*.safetensors to choose from")
-    scores, data = {}, None
+    scores, met, data = {}, {}, None
+    if by == "figures":
+        from .evaluation import gesture_figures as gf
+        speeches = gf.shared_speech(gf.DEFAULT_SPEECH)  # read and aligned once
     for path in candidates:
         bundle = load_bundle(path)
         if data is None:
@@ -326,11 +328,11 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
         holder.gen = load_tensors(PoseGenerator(bundle.config), bundle.generator).to(device)
         scores[path.name] = validation_huber(holder, data)
         print(f"[select] {path.name}: {split} huber {scores[path.name]:.5f}", file=sys.stderr)
+        if by == "figures":
+            met[path.name] = figure_targets_met(bundle, path.name, speeches)
     rule = f"lowest {split} Huber of {len(scores)} bundles"
-    rank = {name: (0, h) for name, h in scores.items()}
+    rank = {name: (-met.get(name, 0), h) for name, h in scores.items()}
     if by == "figures":
-        met = {name: figure_targets_met(out / name) for name in scores}
-        rank = {name: (-met[name], h) for name, h in scores.items()}
         rule = f"most gesture-figure targets met, then {rule}"
         print(f"[select] targets met: {met}", file=sys.stderr)
     best = min(rank, key=rank.get)
