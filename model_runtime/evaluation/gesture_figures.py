@@ -39,6 +39,7 @@ z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -178,7 +179,9 @@ class RuleGenerator:
     def _speech(self, wav, words):
         from ..corpus import prosody
 
-        key = (len(wav), float(np.sum(wav[::97])), len(words))
+        # the same speech recurs for every style and take: analyse it once
+        key = (hashlib.sha1(np.ascontiguousarray(wav).tobytes()).digest(),
+               tuple((w.word, w.start, w.end) for w in words))
         if key not in self._prosody:
             self._prosody[key] = prosody.speech_prosody(wav, words)
         return self._prosody[key]
