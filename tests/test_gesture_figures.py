@@ -71,8 +71,7 @@ class _Scripted:
         loud = np.array([f.mean() if f.size else 0.0 for f in frame])
         loud = loud / (loud.max() + 1e-9)
         d = np.tile(TED_MEAN_DIR_VEC, (k, n, 1)).reshape(k, n, 9, 3)
-        d[..., 5, 1] -= 1.5 * loud[None, :, None].squeeze(-1)   # forearm lifts with loudness
-        d[..., 8, 1] -= 1.5 * loud[None, :, None].squeeze(-1)
+        d[..., [5, 8], 1] -= 1.5 * loud[None, :, None]   # the forearms lift with loudness
         d += 0.002 * np.random.default_rng(seed).normal(size=d.shape)
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         return d.reshape(k, n, 27).astype(np.float32)

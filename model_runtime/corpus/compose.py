@@ -60,7 +60,7 @@ WAVE_LOWPASS_SIGMA = 3.0
 
 @dataclass
 class Unit:
-    """A captured clip's active part with its strokes."""
+    """A captured clip's active part (low-passed, idle ends trimmed): one gesture unit."""
 
     name: str
     positions: np.ndarray   # (T, 10, 3)

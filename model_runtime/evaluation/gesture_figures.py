@@ -490,11 +490,10 @@ def main(argv=None) -> int:
         if not gens:
             raise S2AGInputError("nothing to score: give --model and/or --rules")
         real = real_motion_jerk(corpus, lengths) if corpus else None
+        styles = None if args.styles == "all" else [int(x) for x in args.styles.split(",")]
         results = {}
         for set_name, speeches in sets.items():
             for name, gen in gens.items():
-                styles = (None if args.styles == "all"
-                          else [int(x) for x in args.styles.split(",")])
                 log(f"{name} on {set_name}: {len(speeches)} clips")
                 fig = figures(gen, speeches, lengths, args.takes, styles, real, log)
                 fig["targets_met"] = check_targets(fig)
