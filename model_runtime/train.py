@@ -39,16 +39,16 @@ from .config import VARIANTS, preset
 from .corpus.store import WINDOW_SAMPLES, Corpus
 from .errors import S2AGInputError
 from .model_torch import canonical_tensors, load_tensors
-from .training_step import Batch, S2AGTrainer, huber
+from .training_step import Batch, LossWeights, S2AGTrainer, huber
 from .weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
 
 CHECKPOINT_FORMAT = "s2ag-train-checkpoint"
 CHECKPOINT_VERSION = 1
-LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity")
+LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity", "seed_huber")
 LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
-                   "extra_vocab", "gan_warmup_steps")
+                   "extra_vocab", "gan_warmup_steps", "seed_follow")
 
 
 # --------------------------------------------------------------------------- data
@@ -270,6 +270,10 @@ def parse_args(argv=None):
                     help="steps of regression (Huber, KLD, diversity) before the adversarial "
                          "loss joins, so the discriminator cannot take over a generator that "
                          "has not yet learnt to follow the speech")
+    ap.add_argument("--seed-follow", type=float, default=0.0,
+                    help="extra weight of the seed frames in the Huber loss (0: the "
+                         "reference's equal weight); makes each window continue from the "
+                         "last one's end, so 2 s joins do not pop")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
     ap.add_argument("--snapshot-steps", type=int, default=0,
@@ -387,7 +391,8 @@ def run(args) -> dict:
     cfg = preset(args.preset, variant=args.variant, n_words=len(vocab),
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
-    trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps)
+    trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps,
+                          weights=LossWeights(seed_follow=args.seed_follow))
     if matrix is not None:
         with torch.no_grad():
             trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))
@@ -406,11 +411,12 @@ def run(args) -> dict:
         step, prior_s = int(resume_meta["step"]), float(resume_meta["train_seconds"])
     budget = None if args.max_minutes is None else args.max_minutes * 60.0
     log_mode = "a" if resume_meta else "w"
+    log_keys = _log_columns(out / "train_log.csv") if resume_meta else LOSS_KEYS
     train_log = open(out / "train_log.csv", log_mode, newline="")
     val_log = open(out / "val_log.csv", log_mode, newline="")
     tw, vw = csv.writer(train_log), csv.writer(val_log)
     if not resume_meta:
-        tw.writerow(["step", "epoch", "seconds", *LOSS_KEYS])
+        tw.writerow(["step", "epoch", "seconds", *log_keys])
         vw.writerow(["step", "epoch", "val_huber"])
     meta = {"args": vars(args), "vocab": vocab, "word_vectors": wv_info,
             "corpus_sha256": corpus.manifest["corpus_sha256"]}
@@ -433,7 +439,7 @@ def run(args) -> dict:
             dt = time.time() - ts
             recent = (recent + [losses])[-100:]
             tw.writerow([step, f"{step / per_epoch:.4f}", f"{dt:.3f}",
-                         *(f"{losses[k]:.6g}" if k in losses else "" for k in LOSS_KEYS)])
+                         *(f"{losses[k]:.6g}" if k in losses else "" for k in log_keys)])
             progress.update(step, step / per_epoch, prior_s + time.time() - t0, dt, losses)
             if step % per_epoch == 0 or step == total:
                 vw.writerow([step, f"{step / per_epoch:.4f}",
@@ -480,6 +486,16 @@ def run(args) -> dict:
     print(f"[train] {stop_reason}: {step} steps in {_hms(wall)}, val huber {final_val:.5f}; "
           f"wrote {bundle_path}", file=sys.stderr, flush=True)
     return summary
+
+
+def _log_columns(path: Path) -> tuple:
+    """The loss columns of an existing log, so a resumed run appends rows that fit it."""
+    try:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), [])
+    except OSError:
+        return LOSS_KEYS
+    return tuple(k for k in header[3:] if k in LOSS_KEYS) or LOSS_KEYS
 
 
 def _snapshot(out: Path, trainer, corpus, vocab, args, wv_info, step, per_epoch, seconds):

@@ -3,6 +3,10 @@
 
 Generator loss = 500 * Huber + 5 * non-saturating GAN + 0.1 * speaker KLD
                + 0.05 * diversity term;  discriminator loss = binary cross-entropy.
+Our one addition, off by default: `seed_follow` * 500 * Huber on the seed frames alone. The
+reference weighs the 4 seed frames like the other 30, and a short training learns to ignore
+them; at synthesis the next window then starts away from where the last one ended (a pop
+at every 2 s join). Weighting them makes the generator continue from its seed.
 Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
 """
 
@@ -25,6 +29,7 @@ class LossWeights:
     gan: float = 5.0
     kld: float = 0.1
     diversity: float = 0.05
+    seed_follow: float = 0.0   # extra weight of the seed frames' Huber (0: the reference)
 
 
 @dataclass
@@ -91,11 +96,14 @@ class S2AGTrainer:
 
         out, z, mu, log_var = self.gen(b.pre_seq, b.words, b.audio, b.speakers)
         regression = huber(out, b.target, 0.1)
+        n_seed = self.cfg.n_pre_poses
+        seed_term = huber(out[:, :n_seed], b.target[:, :n_seed], 0.1)
         other = b.speakers[torch.randperm(len(b.speakers), device=b.speakers.device)]
         out_other, z_other, _, _ = self.gen(b.pre_seq, b.words, b.audio, other)
         div = diversity_term(out, out_other, z, z_other)
         k = kld(mu, log_var)
-        loss = self.w.regression * regression + self.w.kld * k + self.w.diversity * div
+        loss = (self.w.regression * (regression + self.w.seed_follow * seed_term)
+                + self.w.kld * k + self.w.diversity * div)
         if use_gan:
             gen_gan = -torch.mean(torch.log(self.disc(out) + LOG_EPS))
             loss = loss + self.w.gan * gen_gan
@@ -104,6 +112,6 @@ class S2AGTrainer:
         loss.backward()
         self.opt_g.step()
         self.steps += 1
-        losses.update(huber=regression.item(), kld=k.item(), diversity=div.item(),
+        losses.update(huber=regression.item(), seed_huber=seed_term.item(), kld=k.item(), diversity=div.item(),
                       total=loss.item())
         return losses

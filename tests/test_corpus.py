@@ -310,10 +310,16 @@ def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, c
     results = json.loads((out / "gesture_figures.json").read_text())
     assert set(results) == {f"{m} ({s})" for m in ("bundled", "rules")
                             for s in ("shared speech", "held-out voices")}
-    for fig in results.values():
+    for name, fig in results.items():
         assert fig["seed_wrist_cm"] >= 0 and fig["jerk_ratio"] > 0
         assert 0 <= fig["in_gesture_space"] <= 1
-        assert set(fig["targets_met"]) == {k for k, _, _ in gesture_figures.TARGETS}
+        assert 0 < fig["beat_margin_every_onset"] < 1
+        # every target is judged where its figure exists: one style has no style pairs,
+        # and the rules have no synthesis windows, so no joins
+        expected = {k for k, _, _ in gesture_figures.TARGETS} - {"style_pairs_separated"}
+        if name.startswith("rules"):
+            expected -= {"join_jerk_ratio"}
+        assert set(fig["targets_met"]) == expected, name
     # the rules rest in the pause by construction
     assert results["rules (shared speech)"]["pause_over_speaking"] < 0.6
     assert (out / "gesture_figures.md").read_text().startswith("| figure |")

@@ -94,7 +94,11 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert fig["pause_over_speaking"] < 0.4           # digital silence: little motion
     assert fig["onset_correlation"] > fig["onset_correlation_other_speech"]
     assert 0 <= fig["in_gesture_space"] <= 1 and fig["jerk_ratio"] > 0
-    assert set(gf.check_targets(fig)) == {k for k, _, _ in gf.TARGETS}
+    # every target judged but the two this generator has no figure for: one style has no
+    # style pairs, and a generator without synthesis windows has no joins
+    assert set(gf.check_targets(fig)) == ({k for k, _, _ in gf.TARGETS}
+                                          - {"style_pairs_separated", "join_jerk_ratio"})
+    assert fig["beat_margin"] == fig["beat_consistency"] - fig["beat_consistency_random_onsets"]
     assert "reversed speech / seed" in gf.markdown({"scripted": fig})
 
 

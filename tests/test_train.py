@@ -82,3 +82,31 @@ def test_select_best_snapshot_by_validation(corpus_dir, tmp_path):
                            "model_step2.safetensors"}
     chosen = load_bundle(final).provenance
     assert chosen["selected_from"] == min(scores, key=scores.get)
+
+
+def test_seed_follow_weighs_the_seed_frames(corpus_dir, tmp_path):
+    """With --seed-follow the seed frames' Huber is in the loss and falls further than
+    without it, at the same steps from the same start."""
+    plain, follow = tmp_path / "plain", tmp_path / "follow"
+    _run(corpus_dir, plain, 12, batch=16)
+    _run(corpus_dir, follow, 12, "--seed-follow", "4", batch=16)
+    a, b = _losses(plain), _losses(follow)
+    assert a[0]["seed_huber"] == pytest.approx(b[0]["seed_huber"], rel=1e-6)
+    assert b[0]["total"] > a[0]["total"]      # the extra term is in the loss
+    assert np.mean([r["seed_huber"] for r in b[-4:]]) < np.mean([r["seed_huber"] for r in a[-4:]])
+    with pytest.raises(train.S2AGInputError, match="seed_follow"):
+        _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
+             "--seed-follow", "4", batch=16)
+
+
+def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
+    _run(corpus_dir, tmp_path, 1)
+    log = tmp_path / "train_log.csv"
+    rows = list(csv.reader(open(log)))
+    old = [r[:-1] for r in rows]                   # as written before seed_huber was logged
+    with open(log, "w", newline="") as f:
+        csv.writer(f).writerows(old)
+    _run(corpus_dir, tmp_path, 2, "--resume", str(tmp_path / "checkpoint.safetensors"))
+    rows = list(csv.reader(open(log)))
+    assert rows[0] == old[0] and "seed_huber" not in rows[0]
+    assert {len(r) for r in rows} == {len(old[0])}

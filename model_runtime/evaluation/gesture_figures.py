@@ -21,7 +21,11 @@ z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
   strength of the speech (librosa's recipe, `speech_onsets.onset_envelope`, averaged over
   each 1/15 s frame); baseline: the same motion against another clip's onset strength.
 - beat consistency: BEAT's score (`metrics.beat_consistency`) against the speech's onsets,
-  and against as many onsets drawn uniformly at random (the random-onset baseline).
+  and against as many onsets drawn uniformly at random (the random-onset baseline);
+  `beat_margin` is the difference. For scale, `beat_margin_every_onset` is the margin of a
+  motion with a beat on every onset of the speech: with BEAT's 0.3 s width and speech of
+  about 4 onsets a second, random onsets already lie near some onset, so even that motion
+  is only a little above the random baseline.
 - stride autocorrelation: autocorrelation of the mean wrist height at 2 s (30 frames), on
   all the clips spoken one after another (a minute or more of continuous speech).
 - gesture space: frames with a wrist above the head top; with a wrist above its own
@@ -278,6 +282,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
     rng = np.random.default_rng(0)
     acc: dict = {k: [] for k in ("seed", "reversed", "other_speech", "other_text",
                                  "onset_r", "onset_r_other", "beat", "beat_random",
+                                 "beat_every_onset", "beat_random_every_onset",
                                  "pause_speed", "speaking_speed", "stride_ac", "jerk",
                                  "join_jerk", "other_jerk")}
     space, take_means = [], {}
@@ -309,6 +314,9 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                     acc["beat"].append(metrics.beat_consistency(onsets, beats))
                     random_onsets = rng.uniform(0, m / FPS, len(onsets))
                     acc["beat_random"].append(metrics.beat_consistency(random_onsets, beats))
+                    acc["beat_every_onset"].append(metrics.beat_consistency(onsets, onsets))
+                    acc["beat_random_every_onset"].append(
+                        metrics.beat_consistency(random_onsets, onsets))
             jk = jerk(a)
             acc["jerk"].append(float(jk.mean()))
             if gen.windows and jk.shape[-1] > STRIDE_FRAMES:
@@ -352,6 +360,8 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -
         "onset_correlation_other_speech": mean("onset_r_other"),
         "beat_consistency": mean("beat"),
         "beat_consistency_random_onsets": mean("beat_random"),
+        "beat_margin": mean("beat") - mean("beat_random"),
+        "beat_margin_every_onset": mean("beat_every_onset") - mean("beat_random_every_onset"),
         "stride_autocorrelation": mean("stride_ac"),
         "jerk_m_s3": mean("jerk"),
         "jerk_ratio": mean("jerk") / real_jerk if real_jerk else float("nan"),
@@ -390,11 +400,13 @@ TARGETS = (  # key, test, text
     ("other_text_over_seed", lambda v: v >= 0.3, ">= 0.3"),
     ("pause_over_speaking", lambda v: v <= 0.4, "<= 0.4"),
     ("onset_correlation", lambda v: v >= 0.2, ">= 0.2"),
+    ("beat_margin", lambda v: v >= 0.1, ">= 0.1"),
     ("stride_autocorrelation", lambda v: v <= 0.3, "<= 0.3"),
     ("above_head", lambda v: v <= 0.01, "<= 1 %"),
     ("above_shoulder", lambda v: v <= 0.15, "<= 15 %"),
     ("in_gesture_space", lambda v: v >= 0.6, ">= 60 %"),
     ("jerk_ratio", lambda v: v <= 1.2, "<= 1.2"),
+    ("join_jerk_ratio", lambda v: v <= 1.2, "<= 1.2 (no pops)"),
     ("style_pairs_separated", lambda v: v > 0.5, "> 50 %"),
 )
 ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}"),
@@ -406,6 +418,8 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("onset_correlation_other_speech", "  against another clip's onsets", "{:.3f}"),
         ("beat_consistency", "beat consistency", "{:.3f}"),
         ("beat_consistency_random_onsets", "  with random onsets", "{:.3f}"),
+        ("beat_margin", "  margin over random onsets", "{:+.3f}"),
+        ("beat_margin_every_onset", "  margin of a beat on every onset", "{:+.3f}"),
         ("stride_autocorrelation", "wrist height autocorrelation at 2 s", "{:.2f}"),
         ("above_head", "frames, a wrist above the head", "{:.1%}"),
         ("above_shoulder", "frames, a wrist above its shoulder", "{:.1%}"),
@@ -434,7 +448,9 @@ def markdown(results: dict) -> str:
 
 
 def check_targets(fig: dict) -> dict:
-    return {k: bool(test(fig[k])) for k, test, _ in TARGETS if k in fig}
+    """Target -> met, for the figures this generator has (rules have no window joins)."""
+    return {k: bool(test(fig[k])) for k, test, _ in TARGETS
+            if k in fig and not np.isnan(fig[k])}
 
 
 def parse_args(argv=None):
