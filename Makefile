@@ -3,7 +3,7 @@
 #   make demo       the bundled speech -> the demo mannequin keyed: out/s2ag_demo.{blend,bvh,rig.bvh,mp4}
 #   make test       ruff, then the test suite (sets up .venv and system packages first)
 #   make lint       ruff only
-#   make bench      the runtime benchmark
+#   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
 #   make figures    the gesture figures of the bundled model and the rule baseline
 #   make extension  validate the manifest and build dist/s2ag-<version>.zip
 #   make clean      remove build outputs (keeps .venv; `make distclean` removes it too)
@@ -86,7 +86,7 @@ demo: venv sysdeps
 	$(PY) -m s2ag_blender --demo --out out --overwrite
 
 bench: venv
-	$(PY) bench/bench_runtime.py
+	$(PY) bench/bench_runtime.py $(if $(REFERENCE),--reference $(REFERENCE))
 
 # Does the bundled model follow the speech? Its gesture figures and the rule baseline's on the
 # shared speech, every style, 8 takes (about 10 minutes on 2 cores).

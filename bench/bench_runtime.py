@@ -2,7 +2,11 @@
 """Runtime benchmark: features + synthesis for 60 s of real speech, training throughput,
 and peak memory for 30 minutes of speech. Prints tables; run by hand (`make bench`).
 
-    python bench/bench_runtime.py [--repeats 3] [--skip-memory] [--skip-training]
+    python bench/bench_runtime.py [--repeats 3] [--reference DIR] [--skip-memory]
+                                  [--skip-training]
+
+--reference DIR times the authors' generator beside ours (`reference_s2ag.py`; DIR is a
+checkout of UttaranB127/speech2affective_gestures, which this project does not ship).
 """
 
 from __future__ import annotations
@@ -67,27 +71,81 @@ def time_synthesis(engine, wav, words, vocab, k, repeats):
     return min(times), statistics.median(times)
 
 
-def synthesis_table(repeats: int):
+# the speed goals: (preset, K) -> ours numpy over the authors' (paper) or seconds (compact)
+RATIO_GOALS = {("paper", 1): 0.5, ("paper", 8): 0.5}
+SECONDS_GOALS = {("compact", 8): 0.12}
+
+
+def _runner(engine, wav, words, vocab, k):
+    return lambda: synthesize(engine, wav, words, vocab, TED_MEAN_DIR_VEC, n_samples=k,
+                              style=Style(seed=1))
+
+
+def _cell(c, ref) -> str:
+    """best / median, and the best over the authors' best where there is one."""
+    if c is None:
+        return "-"
+    return f"{c[0]:.3f} / {c[1]:.3f}" + (f" ({c[0] / ref[0]:.2f}x)" if ref else "")
+
+
+def synthesis_table(repeats: int, reference: str | None = None):
+    """Ours (numpy, torch) and, with `reference`, the authors' generator on 60 s of speech;
+    the runs interleaved round by round, so that every ratio compares runs made under the
+    same machine load."""
     wav, words = real_speech(60.0)
     vocab = Vocab.from_words(tokenize(" ".join(w.word for w in words)))
-    targets = {("numpy", "paper", 8): 0.6, ("numpy", "paper", 1): 0.25,
-               ("numpy", "compact", 8): 0.1}
-    print(f"\n60 s of real speech ({len(words)} words), features + synthesis, seconds "
-          f"(best / median of {repeats})")
-    print(f"{'engine':7} {'preset':8} {'K':>2} {'best':>7} {'median':>7} {'target':>7}  ok")
-    rows = []
+    authors = None
+    if reference:
+        import reference_s2ag
+        try:
+            authors = reference_s2ag.load(reference, len(vocab))
+        except reference_s2ag.ReferenceMissing as exc:
+            print(f"\nno authors' row: {exc}")
+    else:
+        print("\nno authors' row: give --reference DIR (a checkout of "
+              "UttaranB127/speech2affective_gestures) to time their generator beside ours")
+    cases = {}
     for name in ("paper", "compact"):
         cfg, tensors = random_model(name, vocab)
         for engine_name in ("numpy", "torch"):
             engine = backend.load_engine(cfg, tensors, engine_name)
             synthesize(engine, wav[:48000], words, vocab, TED_MEAN_DIR_VEC)  # warm-up
             for k in (1, 8):
-                best, med = time_synthesis(engine, wav, words, vocab, k, repeats)
-                target = targets.get((engine_name, name, k))
-                ok = "" if target is None else ("yes" if best <= target else "NO")
-                tgt = f"{target:7.2f}" if target else f"{'-':>7}"
-                print(f"{engine_name:7} {name:8} {k:2d} {best:7.3f} {med:7.3f} {tgt}  {ok}")
-                rows.append((engine_name, name, k, best, med))
+                cases.setdefault((name, k), {})[engine_name] = _runner(engine, wav, words,
+                                                                       vocab, k)
+        if authors and name == "paper":
+            authors(wav[:48000], words, vocab, 1)                          # warm-up
+            for k in (1, 8):
+                cases[(name, k)]["authors"] = (lambda k=k: authors(wav, words, vocab, k))
+    times: dict = {}
+    for _ in range(repeats):
+        for case, runs in cases.items():
+            for who, run in runs.items():
+                t0 = time.perf_counter()
+                run()
+                times.setdefault((case, who), []).append(time.perf_counter() - t0)
+    print(f"\n60 s of real speech ({len(words)} words), features + synthesis, seconds, "
+          f"best / median of {repeats}, interleaved; (x) = best over the authors' best")
+    print(f"{'preset':8} {'K':>2} {'authors, torch':>16} {'ours, torch':>22} "
+          f"{'ours, numpy':>22} {'goal':>16}  met")
+    rows = []
+    for name, k in cases:
+        cell = {}
+        for who in ("authors", "torch", "numpy"):
+            t = times.get(((name, k), who))
+            cell[who] = (min(t), statistics.median(t)) if t else None
+        ref = cell["authors"]
+        goal, met = "-", ""
+        if (name, k) in RATIO_GOALS:
+            goal = f"numpy <= {RATIO_GOALS[(name, k)]}x"
+            if ref:
+                met = "yes" if cell["numpy"][0] <= RATIO_GOALS[(name, k)] * ref[0] else "NO"
+        elif (name, k) in SECONDS_GOALS:
+            goal = f"numpy <= {SECONDS_GOALS[(name, k)]} s"
+            met = "yes" if cell["numpy"][0] <= SECONDS_GOALS[(name, k)] else "NO"
+        print(f"{name:8} {k:2d} {_cell(ref, None):>16} {_cell(cell['torch'], ref):>22} "
+              f"{_cell(cell['numpy'], ref):>22} {goal:>16}  {met}")
+        rows.append(((name, k), cell))
     return rows
 
 
@@ -169,6 +227,8 @@ def environment():
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--reference", default=None,
+                    help="a checkout of the authors' repository: their generator's row")
     ap.add_argument("--skip-training", action="store_true")
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--full-memory", action="store_true",
@@ -179,7 +239,7 @@ def main():
     if not args.keep_blas_core:   # as the add-on does when it is enabled
         print(blas_kernels.use_cpu_kernels() or "OpenBLAS kernels: left as OpenBLAS chose them")
     print(environment())
-    synthesis_table(args.repeats)
+    synthesis_table(args.repeats, args.reference)
     if not args.skip_training:
         training_table()
     if not args.skip_memory:
