@@ -89,9 +89,6 @@ class Linear:
         return matmul(x, self.w) + self.b
 
 
-GATE_SPLIT_HIDDEN = 256   # measured: paper (300) runs 3x faster a step split, compact (128) not
-
-
 class GRU:
     """Multi-layer bidirectional GRU, batch first, zero initial state (PyTorch gate layout).
 
@@ -126,12 +123,6 @@ class GRU:
             for d, (_, _, w, b_hn) in enumerate(dirs):
                 w_hh[d, :hidden], w_hh[d, hidden, 2 * hidden:] = w, b_hn
             self.layers.append((w_in, b_in, w_hh))
-        # Past a size, one (2, B, H+1) @ (2, H+1, 3H) product leaves OpenBLAS's small-matrix
-        # path and repacks W_hh at every step; one product per gate block (each H columns,
-        # written into its slice of the output) stays on it. Same sums, same bits.
-        self.gate_blocks = [
-            [np.ascontiguousarray(w_hh[..., g * hidden:(g + 1) * hidden]) for g in range(3)]
-            if hidden >= GATE_SPLIT_HIDDEN else None for _, _, w_hh in self.layers]
 
     def input_weights(self, layer: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return self.layers[layer][0], self.layers[layer][1]
@@ -141,10 +132,10 @@ class GRU:
         for i, (w_in, b_in, w_hh) in enumerate(self.layers):
             proj = first_projection if (i == 0 and first_projection is not None) else \
                 matmul(x, w_in) + b_in
-            x = self._run(proj, w_hh, self.gate_blocks[i])
+            x = self._run(proj, w_hh)
         return x
 
-    def _run(self, proj, w_hh, gate_blocks=None):
+    def _run(self, proj, w_hh):
         """Both directions at once: step s advances the forward pass at frame s and the
         backward pass at frame T-1-s. Time-major, so each step is one stacked
         (2, B, H+1) @ (2, H+1, 3H) product (the layout OpenBLAS runs fastest for a few
@@ -164,17 +155,11 @@ class GRU:
         rz = np.empty((2, b, 2 * hid), F32)
         r, z = rz[..., :hid], rz[..., hid:]
         n = np.empty((2, b, hid), F32)
-        if gate_blocks is not None:
-            blocks = [(w_g, gh[..., g * hid:(g + 1) * hid]) for g, w_g in enumerate(gate_blocks)]
         # In place, into preallocated buffers: at these sizes numpy's per-call overhead is
         # most of a step, and allocation is most of that.
         for s in range(steps):
             h, new = h_of[s], h_of[s + 1]
-            if gate_blocks is not None:
-                for w_g, out_g in blocks:
-                    np.matmul(states[s], w_g, out=out_g)
-            else:
-                np.matmul(states[s], w_hh, out=gh)
+            np.matmul(states[s], w_hh, out=gh)
             np.add(p_rz[s], gh_rz, out=rz)
             np.tanh(rz, out=rz)
             rz += 1.0                                   # 2 * sigmoid for r and z
