@@ -10,9 +10,11 @@ not leave it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -154,10 +156,9 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
                 raise S2AGInputError(f"'{pair.name}' and '{seen[key]}' would both write "
                                      f"{p.name}: give the pairs names that differ")
             seen[key] = pair.name
-            for candidate in (p, partial_path(p)):
-                if candidate.resolve() in protected:
-                    raise S2AGInputError(f"the output {candidate} is one of the inputs: write "
-                                         "the outputs to another --out folder")
+            if p.resolve() in protected:
+                raise S2AGInputError(f"the output {p} is one of the inputs: write the "
+                                     "outputs to another --out folder")
             if p.exists() or p.is_symlink():
                 (existing if p.is_file() and not p.is_symlink() else not_files).append(p.name)
             paths[kind] = p
@@ -173,29 +174,91 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
     return plan
 
 
-def partial_path(final: Path) -> Path:
-    """Where an output is written before it is complete; renamed onto `final` at the end.
-
-    Hidden, unique to this process (two runs into one folder never touch each other's), no
-    '#' (Blender puts frame numbers there), and the suffix stays last so tools that pick a
-    format by extension (Blender, FFmpeg) work.
-    """
-    stem = final.stem.replace("#", "_")
-    return final.with_name(f".{stem}.{os.getpid()}.partial{final.suffix}")
+# One private folder per pair being written, named for the process that owns it.
+RUN_PREFIX = ".s2ag-run-"
+_LEGACY_PARTIAL = re.compile(r"^\..+\.(\d+)\.partial(\.[^.]+)+$")  # before run folders
 
 
-def commit(partials: dict, finals: dict) -> None:
-    """Rename every partial onto its final path, all or nothing: files being replaced are
-    moved aside first and put back if any rename fails."""
+def private_folder(out_dir: Path) -> Path:
+    """A new folder inside `out_dir` that only this user can enter (0700): the partial
+    outputs are written there, so a link planted in the output folder under a partial's
+    name (Blender saves to `<name>@` and renames) cannot redirect a write, and the final
+    rename stays on one file system."""
+    return Path(tempfile.mkdtemp(prefix=f"{RUN_PREFIX}{os.getpid()}-", dir=out_dir))
+
+
+def partial_path(final: Path, folder: Path) -> Path:
+    """Where an output is written before it is complete, in the pair's private folder: no
+    '#' (Blender puts frame numbers there), the suffix last so tools that pick a format by
+    extension (Blender, FFmpeg) work."""
+    return folder / final.name.replace("#", "_")
+
+
+def remove_folder(folder: Path) -> None:
+    """A private folder and the files in it; links in it are removed, never followed."""
+    with contextlib.suppress(FileNotFoundError):
+        for entry in os.scandir(folder):
+            if entry.is_dir(follow_symlinks=False):
+                remove_folder(Path(entry.path))
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(entry.path)
+        os.rmdir(folder)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True   # someone else's process, or not a pid we can judge: leave it
+    return True
+
+
+def clean_stale(out_dir: Path) -> list[str]:
+    """Remove what runs that died (killed, out of power) left in `out_dir`: their private
+    folders and, from older versions, their hidden partial files. Names them."""
+    removed = []
+    for entry in os.scandir(out_dir):
+        name = entry.name
+        if name.startswith(RUN_PREFIX) and entry.is_dir(follow_symlinks=False):
+            pid = name[len(RUN_PREFIX):].split("-", 1)[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                remove_folder(Path(entry.path))
+                removed.append(name)
+        elif (m := _LEGACY_PARTIAL.match(name)) and entry.is_file(follow_symlinks=False) \
+                and not _alive(int(m.group(1))):
+            os.unlink(entry.path)
+            removed.append(name)
+    return removed
+
+
+class OutputAppeared(S2AGInputError):
+    """A file appeared at an output path during the run (and was left alone)."""
+
+
+def commit(partials: dict, finals: dict, replaceable=frozenset()) -> None:
+    """Move every partial onto its final path, all or nothing.
+
+    Only paths in `replaceable` (files that were there when the run started, with
+    --overwrite) are replaced: they are moved aside first and put back if anything fails.
+    Every other output is linked into place, which fails if something is there by now (a
+    file saved, or another run's output, while this one was going): that file is left as it
+    is, this pair's outputs are taken back and OutputAppeared says which."""
+    replaceable = {Path(p) for p in replaceable}
     moved, placed = [], []
     try:
         for final in finals.values():
-            if final.exists():
+            if final in replaceable and final.exists():
                 aside = final.with_name(f".{final.name}.{os.getpid()}.old")
                 os.replace(final, aside)
                 moved.append((aside, final))
         for kind, final in finals.items():
-            os.replace(partials[kind], final)
+            if final in replaceable:
+                os.replace(partials[kind], final)
+            else:
+                _place_new(partials[kind], final)
             placed.append(final)
     except BaseException:
         for final in placed:
@@ -205,3 +268,24 @@ def commit(partials: dict, finals: dict) -> None:
         raise
     for aside, _ in moved:
         aside.unlink(missing_ok=True)
+
+
+def _place_new(partial: Path, final: Path) -> None:
+    """partial -> final, never replacing: a hard link refuses an existing name atomically."""
+    try:
+        os.link(partial, final, follow_symlinks=False)
+    except FileExistsError:
+        raise OutputAppeared(f"{final} appeared while this run was going (saved by someone "
+                             "else, or another run into the same folder): it was left as it "
+                             "is and this pair's outputs were not written; rerun with "
+                             "--overwrite to replace it, or choose another --out") from None
+    except OSError:   # a file system without hard links: claim the name, then move onto it
+        try:
+            os.close(os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+        except FileExistsError:
+            raise OutputAppeared(f"{final} appeared while this run was going: it was left "
+                                 "as it is and this pair's outputs were not written; rerun "
+                                 "with --overwrite, or choose another --out") from None
+        os.replace(partial, final)
+        return
+    os.unlink(partial)

@@ -3,10 +3,13 @@
 `python -m s2ag_blender ...` (the bpy module). Animates a rig from speech and text, for one
 pair or a batch, and writes a .blend, BVH files and an MP4 preview.
 
-Every option and input is checked before anything is written; each output is written to a
-hidden partial file and renamed into place only when all of that pair's outputs are done, so
-a failure leaves nothing half-written. Exit status: 0 all done, 1 some pairs failed (each is
-reported with its reason), 2 bad options or inputs (nothing was done).
+Every option and input is checked before anything is written; each pair's outputs are
+written into a private folder made for it inside the output folder and moved into place only
+when all of them are done, never onto a file that appeared meanwhile (unless --overwrite), so
+a failure leaves nothing half-written and nothing of anyone else's replaced. Exit status: 0
+all done, 1 some pairs failed (each is reported with its reason), 2 bad options or inputs
+(nothing was done), 130 interrupted (Ctrl-C or SIGTERM: the pairs finished are kept, the
+one being written is removed).
 """
 
 from __future__ import annotations
@@ -15,9 +18,10 @@ import argparse
 import contextlib
 import math
 import os
+import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import bpy
@@ -31,6 +35,7 @@ from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weight
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
+EXIT_INTERRUPTED = 130   # the shells' code for a run ended by Ctrl-C
 _FRACTIONAL_RATES = {23.976: 24, 29.97: 30, 47.952: 48, 59.94: 60}
 
 
@@ -55,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                "speech.\nOutputs go to --out as <name>.blend, <name>.bvh (the generated "
                "10-joint motion), <name>.rig.bvh (the keyed rig, Blender's exporter) and "
                "<name>.mp4. Existing files are refused unless --overwrite.\nExit status: 0 "
-               "done, 1 some pairs failed, 2 bad options or inputs.")
+               "done, 1 some pairs failed, 2 bad options or inputs, 130 interrupted (Ctrl-C; "
+               "finished pairs are kept).")
     src = ap.add_argument_group("inputs")
     src.add_argument("--audio", type=Path, help="a speech file (WAV, FLAC, OGG, MP3...)")
     src.add_argument("--text", type=Path, help="its text: .txt (aligned automatically), "
@@ -299,21 +305,41 @@ def _configure(scene, obj, pair, opts: Options, strip) -> None:
 
 @contextlib.contextmanager
 def _quiet(enabled: bool):
-    """Blender prints a line per rendered frame to stdout (fd 1); hide it unless --verbose."""
+    """Blender prints a line per rendered frame to stdout (fd 1); hide it unless --verbose.
+    Yields a function that brings stdout back early (for a summary before an abort)."""
     if not enabled:
-        yield
+        yield lambda: None
         return
     sys.stdout.flush()
     saved = os.dup(1)
     devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
+
+    def loud():
         sys.stdout.flush()
         os.dup2(saved, 1)
+    try:
+        os.dup2(devnull, 1)
+        yield loud
+    finally:
+        loud()
         os.close(saved)
         os.close(devnull)
+
+
+@contextlib.contextmanager
+def _signals_end_render(abort):
+    """Blender runs Python only in its render handlers while it renders, and prints and
+    ignores what they raise, so a Ctrl-C there would be lost and the batch would go on.
+    During the render, SIGINT and SIGTERM call `abort` instead, which cleans up and ends the
+    process (the render cannot be stopped from Python any other way)."""
+    def handler(signum, _frame):
+        abort()
+    before = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in before.items():
+            signal.signal(sig, old)
 
 
 def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
@@ -332,8 +358,10 @@ def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
         raise S2AGInputError(f"Blender's BVH exporter did not write {path.name}")
 
 
-def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
-    """Animate one pair and write its outputs; returns what was written. All or nothing."""
+def run_pair(pair, opts: Options, bar: ProgressBar,
+             abort=lambda: os._exit(EXIT_INTERRUPTED)) -> dict:
+    """Animate one pair and write its outputs; returns what was written. All or nothing.
+    `abort()` ends the process when a signal comes while the MP4 renders."""
     a = opts.args
     obj = _fresh_scene(a)
     scene = bpy.context.scene
@@ -354,10 +382,9 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
         bar.stream.write(f"{bar.label} warning: {w}\n")
 
     finals = opts.plan[pair.name]
-    partials = {k: batch.partial_path(p) for k, p in finals.items()}
+    folder = batch.private_folder(opts.out_dir)
+    partials = {k: batch.partial_path(p, folder) for k, p in finals.items()}
     try:
-        for p in partials.values():
-            p.unlink(missing_ok=True)
         if "bvh" in partials:
             directions = pipeline.shaped_motion(job, motion)[a.sample]
             bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
@@ -373,17 +400,16 @@ def run_pair(pair, opts: Options, bar: ProgressBar) -> dict:
                           side_by_side=a.side_by_side)
             n = last - first + 1
             t0 = time.perf_counter()
-            with _quiet(not a.verbose):
+            with _quiet(not a.verbose) as loud, _signals_end_render(
+                    lambda: (loud(), batch.remove_folder(folder), abort())):
                 preview.render_mp4(scene, partials["mp4"], on_frame=lambda f: bar.update(
                     "rendering", 0.7 + 0.3 * (f - first + 1) / n))
             render_s = time.perf_counter() - t0
             if not partials["mp4"].is_file():
                 raise S2AGInputError("the preview render wrote no video")
-        batch.commit(partials, finals)
-    except BaseException:
-        for p in partials.values():
-            p.unlink(missing_ok=True)
-        raise
+        batch.commit(partials, finals, replaceable=finals.values() if a.overwrite else ())
+    finally:
+        batch.remove_folder(folder)
     style = job.bundle.speakers[int(scene.s2ag.style)]
     info = {"frames": last - first + 1, "fps": rate, "takes": len(written), "style": style,
             "outputs": {k: str(p) for k, p in finals.items()}}
@@ -411,35 +437,72 @@ def main(argv=None) -> int:
     except (UsageError, S2AGInputError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    results, failed = [], []
-    t0 = time.perf_counter()
-    for i, pair in enumerate(opts.pairs, start=1):
-        bar = ProgressBar(f"[{i}/{len(opts.pairs)}] {pair.name}")
-        t = time.perf_counter()
-        try:
-            info = run_pair(pair, opts, bar)
-        except (S2AGInputError, UsageError) as exc:
-            bar.done(f"FAILED: {exc}")
-            failed.append((pair.name, str(exc)))
-            continue
-        except Exception as exc:  # a bug or a Blender error: report it, go on with the rest
-            import traceback
-            traceback.print_exc()
-            bar.done(f"FAILED: {type(exc).__name__}: {exc}")
-            failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
-            continue
-        rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
-                    if "render_fps" in info else "")
-        bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of style "
-                 f"{info['style']}, "
-                 f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
-        results.append((pair.name, info))
-    total = time.perf_counter() - t0
-    print(f"{PROG}: {len(results)} of {len(opts.pairs)} done, {len(failed)} failed, "
-          f"{total:.1f} s")
-    for name, info in results:
-        for kind, path in info["outputs"].items():
-            print(f"  {name}: {kind:8s} {path}")
-    for name, reason in failed:
-        print(f"  {name}: FAILED: {reason}")
-    return 1 if failed else 0
+    for name in batch.clean_stale(opts.out_dir):
+        print(f"{PROG}: removed {name}, left by a run that ended without finishing",
+              file=sys.stderr)
+    done = _Progress(opts, time.perf_counter())
+
+    def abort():   # a signal while an MP4 renders: the summary, then out (see run_pair)
+        done.interrupted = True
+        done.report()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_INTERRUPTED)
+
+    previous_term = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        for i, pair in enumerate(opts.pairs, start=1):
+            bar = ProgressBar(f"[{i}/{len(opts.pairs)}] {pair.name}")
+            t = time.perf_counter()
+            try:
+                info = run_pair(pair, opts, bar, abort)
+            except (S2AGInputError, UsageError) as exc:
+                bar.done(f"FAILED: {exc}")
+                done.failed.append((pair.name, str(exc)))
+                continue
+            except Exception as exc:  # a bug or a Blender error: report it, go on
+                import traceback
+                traceback.print_exc()
+                bar.done(f"FAILED: {type(exc).__name__}: {exc}")
+                done.failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
+                continue
+            rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
+                        if "render_fps" in info else "")
+            bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of "
+                     f"style {info['style']}, "
+                     f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
+            done.results.append((pair.name, info))
+    except KeyboardInterrupt:   # Ctrl-C or SIGTERM: this pair's partial files are gone
+        done.interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+    done.report()
+    if done.interrupted:
+        return EXIT_INTERRUPTED
+    return 1 if done.failed else 0
+
+
+def _terminate(signum, _frame):
+    """SIGTERM ends the batch like Ctrl-C does: the pair being written is cleaned up."""
+    raise KeyboardInterrupt
+
+
+@dataclass
+class _Progress:
+    opts: Options
+    t0: float
+    results: list = field(default_factory=list)
+    failed: list = field(default_factory=list)
+    interrupted: bool = False
+
+    def report(self) -> None:
+        n = len(self.opts.pairs)
+        stopped = (f", interrupted: {n - len(self.results) - len(self.failed)} not done"
+                   if self.interrupted else "")
+        print(f"{PROG}: {len(self.results)} of {n} done, {len(self.failed)} failed{stopped}, "
+              f"{time.perf_counter() - self.t0:.1f} s")
+        for name, info in self.results:
+            for kind, path in info["outputs"].items():
+                print(f"  {name}: {kind:8s} {path}")
+        for name, reason in self.failed:
+            print(f"  {name}: FAILED: {reason}")

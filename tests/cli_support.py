@@ -26,6 +26,13 @@ def run_cli(installed: Path, profile: Path, *args, timeout=600) -> subprocess.Co
                           text=True, timeout=timeout, stdin=subprocess.DEVNULL)
 
 
+def start_cli(installed: Path, profile: Path, *args) -> subprocess.Popen:
+    """`run_cli` without waiting: for signals sent while it works."""
+    return subprocess.Popen([sys.executable, "-m", "s2ag_blender", *map(str, args)],
+                            cwd=installed, env=profile_env(profile), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
 def probe(path: Path) -> dict:
     """Stream facts from ffprobe: {'video': {...}, 'audio': {...}, 'duration': s}."""
     out = subprocess.run(["ffprobe", "-v", "error", "-show_entries",

@@ -3,6 +3,9 @@
 
 import json
 import os
+import stat
+import subprocess
+import sys
 
 import pytest
 
@@ -62,9 +65,12 @@ def test_output_plan_refuses_existing_files_unless_overwrite(tmp_path):
         batch.plan_outputs(pairs, tmp_path, ["blend", "bvh"], overwrite=False)
     plan = batch.plan_outputs(pairs, tmp_path, ["blend", "bvh", "rig_bvh", "mp4"], True)
     assert [p.name for p in plan["a"].values()] == ["a.blend", "a.bvh", "a.rig.bvh", "a.mp4"]
-    partial = batch.partial_path(plan["a"]["rig_bvh"])
-    assert partial.name == f".a.rig.{os.getpid()}.partial.bvh"
-    assert "#" not in batch.partial_path(tmp_path / "take#1.mp4").name   # Blender's frame mark
+    folder = batch.private_folder(tmp_path)
+    assert folder.parent == tmp_path and folder.name.startswith(f".s2ag-run-{os.getpid()}-")
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700      # nobody else can plant links
+    partial = batch.partial_path(plan["a"]["rig_bvh"], folder)
+    assert partial == folder / "a.rig.bvh"
+    assert "#" not in batch.partial_path(tmp_path / "take#1.mp4", folder).name  # frame mark
 
 
 def test_output_folder_must_exist_and_take_a_file(tmp_path):
@@ -98,20 +104,74 @@ def test_outputs_that_collide_or_hit_an_input_are_refused(tmp_path):
         batch.plan_outputs([x], out, ["mp4"], overwrite=True)
 
 
+def _partials(tmp_path, finals, text="new"):
+    folder = batch.private_folder(tmp_path)
+    partials = {k: batch.partial_path(p, folder) for k, p in finals.items()}
+    for p in partials.values():
+        p.write_text(text)
+    return folder, partials
+
+
 def test_commit_is_all_or_nothing(tmp_path):
     finals = {k: tmp_path / f"t.{k}" for k in ("blend", "bvh")}
     for p in finals.values():
         p.write_text("old")
-    partials = {k: batch.partial_path(p) for k, p in finals.items()}
-    partials["blend"].write_text("new")          # the bvh partial is missing: the commit fails
+    folder, partials = _partials(tmp_path, finals)
+    partials["bvh"].unlink()                     # the bvh partial is missing: the commit fails
     with pytest.raises(OSError):
-        batch.commit(partials, finals)
+        batch.commit(partials, finals, replaceable=finals.values())
     assert [p.read_text() for p in finals.values()] == ["old", "old"]
-    partials["bvh"].write_text("new")
-    partials["blend"].write_text("new")
-    batch.commit(partials, finals)
+    for p in partials.values():
+        p.write_text("new")
+    batch.commit(partials, finals, replaceable=finals.values())   # --overwrite
     assert [p.read_text() for p in finals.values()] == ["new", "new"]
+    batch.remove_folder(folder)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.blend", "t.bvh"]
+
+
+def test_a_file_that_appears_during_the_run_is_never_replaced(tmp_path):
+    """Without --overwrite nothing was at the output paths when the run started; a file
+    saved there meanwhile is kept, and none of the pair's outputs are placed."""
+    finals = {k: tmp_path / f"t.{k}" for k in ("blend", "bvh", "mp4")}
+    folder, partials = _partials(tmp_path, finals)
+    finals["bvh"].write_text("the user's file, saved during the run")
+    with pytest.raises(batch.OutputAppeared, match="t.bvh appeared while this run was going"):
+        batch.commit(partials, finals)
+    assert finals["bvh"].read_text() == "the user's file, saved during the run"
+    assert not finals["blend"].exists() and not finals["mp4"].exists()   # taken back
+    batch.remove_folder(folder)
+    assert [p.name for p in tmp_path.iterdir()] == ["t.bvh"]
+
+
+def test_two_runs_writing_one_name_the_second_fails(tmp_path):
+    finals = {"bvh": tmp_path / "t.bvh"}
+    first, second = _partials(tmp_path, finals, "first")[1], _partials(tmp_path, finals,
+                                                                         "second")[1]
+    batch.commit(first, finals)
+    with pytest.raises(batch.OutputAppeared):
+        batch.commit(second, finals)
+    assert finals["bvh"].read_text() == "first"
+
+
+def test_stale_run_folders_of_dead_processes_are_cleaned(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    stale = tmp_path / f".s2ag-run-{pid}-abc"
+    stale.mkdir()
+    (stale / "x.mp4").write_bytes(b"half a video")
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    (stale / "x.blend@").symlink_to(victim)              # links are removed, not followed
+    legacy = tmp_path / f".x.{pid}.partial.mp4"
+    legacy.write_bytes(b"from an older version")
+    mine = batch.private_folder(tmp_path)                 # this process is alive: kept
+    (tmp_path / ".s2ag-run-notapid-x").mkdir()            # not ours to judge: kept
+    removed = batch.clean_stale(tmp_path)
+    assert sorted(removed) == sorted([stale.name, legacy.name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [mine.name, ".s2ag-run-notapid-x", "victim.txt"])
+    assert victim.read_text() == "keep"
 
 
 def test_csv_manifest_with_a_byte_order_mark(tmp_path):

@@ -10,14 +10,16 @@ pair, and every bad input the issue names (exit 2, nothing written).
 
 import csv
 import shutil
+import signal
 import subprocess
 import sys
+import time
 import wave
 
 import numpy as np
 import pytest
 from addon_support import build_zip, run_driver
-from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli
+from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli, start_cli
 
 from model_runtime import bvh, skeleton
 from model_runtime.generate import DEFAULT_WEIGHTS
@@ -322,3 +324,77 @@ def test_a_users_rig_without_a_mesh_is_keyed_and_previewed(env, data_dir, tmp_pa
     share = figure.mean(axis=(1, 2))
     assert 0.02 < share.min() and share.max() < 0.6, share   # framed: visible, not cropped
     assert np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2)).max() > 0.5   # and moving
+
+
+def test_a_link_planted_in_the_output_folder_is_never_followed(env, data_dir, tmp_path):
+    """Blender saves a .blend to `<name>@` and renames it; a link planted at that name (or at
+    any partial's name) must not redirect the write. Stale run folders of dead processes
+    are removed and named."""
+    installed, profile = env
+    out = tmp_path / "out"
+    out.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("not yours to overwrite")
+    for name in ("LJ001-0002.blend@", ".LJ001-0002.bvh.partial", "LJ001-0002.blend1"):
+        (out / name).symlink_to(victim)
+    stale = out / ".s2ag-run-999999999-dead"          # beyond any pid: its process is gone
+    stale.mkdir()
+    (stale / "LJ001-0002.mp4").write_bytes(b"half a video")
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", out, "--outputs", "blend,bvh", "--samples", "1",
+                   "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert victim.read_text() == "not yours to overwrite"
+    blend = out / "LJ001-0002.blend"
+    assert blend.is_file() and not blend.is_symlink()
+    assert blend.read_bytes()[:7] == b"BLENDER" or blend.read_bytes()[:4] == b"\x28\xb5\x2f\xfd"
+    assert all((out / n).is_symlink() for n in ("LJ001-0002.blend@", "LJ001-0002.blend1"))
+    assert not stale.exists() and stale.name in proc.stderr
+    assert not [p for p in out.iterdir() if p.name.startswith(".s2ag-run-")]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_mp4_renders_stops_the_batch_cleanly(env, data_dir, tmp_path, sig):
+    """Ctrl-C (or SIGTERM) during the preview render: the batch stops with 130 and its
+    summary, and leaves nothing of the pair it was writing."""
+    installed, profile = env
+    pairs = tmp_path / "lines"
+    pairs.mkdir()
+    for stem in ("LJ001-0002", "LJ001-0008"):
+        for suffix in (".wav", ".txt"):
+            shutil.copy(data_dir / LJ / f"{stem}{suffix}", pairs / f"{stem}{suffix}")
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = start_cli(installed, profile, "--input-folder", pairs, "--out", out,
+                     "--outputs", "bvh,mp4", "--samples", "1", "--engine", "numpy")
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if any(p.suffix == ".mp4" for d in out.glob(".s2ag-run-*") for p in d.iterdir()):
+            break                                       # the first pair's video is rendering
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before its render could be interrupted"
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stdout + stderr
+    assert "0 of 2 done, 0 failed, interrupted: 2 not done" in stdout
+    assert list(out.iterdir()) == []                    # no partial video, no run folder
+
+
+def test_two_runs_writing_the_same_outputs_never_replace_each_other(env, data_dir, tmp_path):
+    """Both start into an empty folder; the one that finishes second finds the first's files
+    and fails, naming them, instead of replacing them."""
+    installed, profile = env
+    out = tmp_path / "out"
+    out.mkdir()
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    args = ("--audio", audio, "--text", audio.with_suffix(".txt"), "--out", out,
+            "--outputs", "bvh", "--samples", "1", "--engine", "numpy")
+    runs = [start_cli(installed, profile, *args, "--seed", str(s)) for s in (1, 2)]
+    results = [(r.communicate(timeout=300), r.returncode) for r in runs]
+    results = [(code, texts) for texts, code in results]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 1], results
+    failed = next(text for code, (text, _) in results if code == 1)
+    assert "LJ001-0002.bvh appeared while this run was going" in failed
+    assert [p.name for p in out.iterdir()] == ["LJ001-0002.bvh"]
