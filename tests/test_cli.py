@@ -182,13 +182,18 @@ def test_side_by_side_preview_shows_several_takes(env, data_dir, tmp_path):
     assert all(figure[i * 64:(i + 1) * 64].max() > 0.1 for i in range(3)), "three figures"
 
 
-def test_batch_reports_the_broken_pair_and_finishes_the_others(env, data_dir, tmp_path):
-    installed, profile = env
-    pairs = tmp_path / "lines"
-    pairs.mkdir()
+def _two_pairs(data_dir, folder):
+    """A folder of two short speech + transcript pairs."""
+    folder.mkdir()
     for stem in ("LJ001-0002", "LJ001-0008"):
         for suffix in (".wav", ".txt"):
-            shutil.copy(data_dir / LJ / f"{stem}{suffix}", pairs / f"{stem}{suffix}")
+            shutil.copy(data_dir / LJ / f"{stem}{suffix}", folder / f"{stem}{suffix}")
+    return folder
+
+
+def test_batch_reports_the_broken_pair_and_finishes_the_others(env, data_dir, tmp_path):
+    installed, profile = env
+    pairs = _two_pairs(data_dir, tmp_path / "lines")
     (pairs / "broken.wav").write_bytes(b"RIFF\x10\x00\x00\x00WAVEjunk" + bytes(64))
     (pairs / "broken.txt").write_text("this line has no usable sound")
     out = tmp_path / "out"
@@ -359,11 +364,7 @@ def test_a_signal_while_the_mp4_renders_stops_the_batch_cleanly(env, data_dir, t
     """Ctrl-C (or SIGTERM) during the preview render: the batch stops with 130 and its
     summary, and leaves nothing of the pair it was writing."""
     installed, profile = env
-    pairs = tmp_path / "lines"
-    pairs.mkdir()
-    for stem in ("LJ001-0002", "LJ001-0008"):
-        for suffix in (".wav", ".txt"):
-            shutil.copy(data_dir / LJ / f"{stem}{suffix}", pairs / f"{stem}{suffix}")
+    pairs = _two_pairs(data_dir, tmp_path / "lines")
     out = tmp_path / "out"
     out.mkdir()
     proc = start_cli(installed, profile, "--input-folder", pairs, "--out", out,
