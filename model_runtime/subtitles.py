@@ -14,7 +14,9 @@ scene's text strips into `lines` itself.
 
 from __future__ import annotations
 
+import html
 import json
+import math
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -64,32 +66,52 @@ class TextTrack:
 # Subtitles (SRT and WebVTT share the cue syntax: "start --> end" then the text lines)
 
 
-def _seconds(hours, minutes, seconds, millis) -> float:
+def _seconds(hours, minutes, seconds, millis, where: str) -> float:
+    if int(minutes) >= 60 or int(seconds) >= 60:
+        raise S2AGInputError(f"{where}: minutes and seconds run from 00 to 59; fix its timing")
     frac = (millis or "0").ljust(3, "0")  # "00:01.5" means 1.500 s
     return int(hours or 0) * 3600 + int(minutes) * 60 + int(seconds) + int(frac) / 1000
 
 
 def _clean_cue_text(lines: list[str]) -> str:
-    return " ".join(_TAG.sub("", line).strip() for line in lines).strip()
+    """Tags out, character references decoded (WebVTT writes & as &amp;)."""
+    return " ".join(html.unescape(_TAG.sub("", line)).strip() for line in lines).strip()
 
 
 def parse_subtitles(content: str, source: str = "the subtitles") -> tuple:
-    """SRT or WebVTT text -> ((start_s, end_s, text), ...) sorted by start, empty cues dropped."""
-    blocks = re.split(r"\n\s*\n", content.replace("\r\n", "\n").replace("\r", "\n"))
+    """SRT or WebVTT text -> ((start_s, end_s, text), ...) sorted by start, empty cues dropped.
+    A cue whose timing cannot be read is an error naming its line: its words would be lost."""
+    rows = content.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    blocks, current = [], []
+    for number, row in enumerate(rows, start=1):
+        if row.strip():
+            current.append((number, row))
+        elif current:
+            blocks.append(current)
+            current = []
+    blocks += [current] if current else []
     cues = []
     for block in blocks:
-        rows = [r for r in block.split("\n") if r.strip()]
-        if not rows or rows[0].strip().startswith(_VTT_SKIPPED_BLOCKS):
+        if block[0][1].strip().startswith(_VTT_SKIPPED_BLOCKS):
             continue
-        timing_row = next((i for i, r in enumerate(rows) if _CUE_TIMING.match(r)), None)
+        timing_row = next((i for i, (_, r) in enumerate(block) if "-->" in r), None)
         if timing_row is None:
             continue  # the WEBVTT header, a stray cue number, a comment
-        g = _CUE_TIMING.match(rows[timing_row]).groups()
-        start, end = _seconds(*g[:4]), _seconds(*g[4:])
-        text = _clean_cue_text(rows[timing_row + 1:])
-        if end <= start:
-            raise S2AGInputError(f"{source}: the cue at {rows[timing_row].strip()!r} ends "
-                                 "before it starts; fix its timing")
+        number, row = block[timing_row]
+        where = f"{source}, line {number} ({row.strip()!r})"
+        timing = _CUE_TIMING.match(row)
+        if timing is None:
+            raise S2AGInputError(f"{where}: not a cue timing like '00:00:01,000 --> "
+                                 "00:00:03,500' (no negative times); fix it, or its words "
+                                 "would be lost")
+        g = timing.groups()
+        start, end = _seconds(*g[:4], where), _seconds(*g[4:], where)
+        text = _clean_cue_text([r for _, r in block[timing_row + 1:]])
+        if end == start:
+            raise S2AGInputError(f"{where}: the cue starts and ends at the same time; give "
+                                 "it the time its words are spoken")
+        if end < start:
+            raise S2AGInputError(f"{where}: the cue ends before it starts; fix its timing")
         if tokenize(text):
             cues.append((start, end, text))
     if not cues:
@@ -125,10 +147,16 @@ def _word_entries(data, source: str) -> tuple[list, list]:
     return words, segments
 
 
-def _number(entry: dict, key: str):
+def _number(entry: dict, key: str, where: str = ""):
+    """A time in seconds, or None where the entry has none (null or missing); anything else
+    that is not a finite time, 0 or more, is an error naming the entry."""
     value = entry.get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if value is None:
         return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or value < 0:
+        raise S2AGInputError(f"{where}: '{key}' must be a time in seconds (a number, 0 or "
+                             f"more), got {value!r}")
     return float(value)
 
 
@@ -137,14 +165,18 @@ def _timed_tokens(entries: list, source: str) -> list[TimedWord]:
     its span, and an entry without timings (recognisers skip some numerals) takes the
     previous word's end."""
     out: list[TimedWord] = []
-    for entry in entries:
+    for i, entry in enumerate(entries, start=1):
+        where = f"{source}, word {i}"
         if not isinstance(entry, dict):
             raise S2AGInputError(f"{source}: each word must be an object with 'word', 'start' "
                                  f"and 'end', got {entry!r}")
-        tokens = tokenize(str(entry.get("word", entry.get("text", ""))))
+        word = entry.get("word", entry.get("text", ""))
+        if not isinstance(word, str):
+            raise S2AGInputError(f"{where}: 'word' must be text, got {json.dumps(word)}")
+        tokens = tokenize(word)
         if not tokens:
             continue
-        start, end = _number(entry, "start"), _number(entry, "end")
+        start, end = _number(entry, "start", where), _number(entry, "end", where)
         previous_end = out[-1].end if out else 0.0
         start = previous_end if start is None else start
         end = start if end is None or end < start else end
@@ -163,13 +195,24 @@ def parse_word_json(content, source: str = "the word timings") -> TextTrack:
         except json.JSONDecodeError as exc:
             raise S2AGInputError(f"{source} is not valid JSON ({exc.msg} at line {exc.lineno}); "
                                  "export the word timings again") from None
+        except RecursionError:
+            raise S2AGInputError(f"{source} is nested too deeply to be word timings "
+                                 "(lists inside lists thousands deep); export them again") \
+                from None
     entries, segments = _word_entries(content, source)
     words = _timed_tokens(entries, source)
+    if words and not any(isinstance(e, dict) and (e.get("start") is not None
+                                                  or e.get("end") is not None)
+                         for e in entries):
+        # words without a single timing: a transcript, aligned to the speech like a .txt
+        return TextTrack(text=" ".join(w.word for w in words), source=source)
     if words:
         return TextTrack(words=tuple(sorted(words, key=lambda w: w.start)), source=source)
-    lines = tuple((float(s["start"]), float(s["end"]), str(s["text"])) for s in segments
-                  if isinstance(s, dict) and _number(s, "start") is not None
-                  and _number(s, "end") is not None and tokenize(str(s.get("text", ""))))
+    lines = tuple((float(s["start"]), float(s["end"]), str(s["text"]))
+                  for i, s in enumerate(segments, start=1)
+                  if isinstance(s, dict) and _number(s, "start", f"{source}, segment {i}")
+                  is not None and _number(s, "end", f"{source}, segment {i}") is not None
+                  and tokenize(str(s.get("text", ""))))
     if lines:
         return TextTrack(lines=lines, source=source)
     raise S2AGInputError(f"{source} holds no words (expected {{\"segments\": [{{\"words\": "

@@ -127,3 +127,54 @@ def test_text_longer_than_the_audio_is_refused():
 def test_a_lingering_last_subtitle_is_clipped_to_the_speech():
     track = subtitles.TextTrack(lines=((0.0, 2.0, "hello"), (6.0, 9.0, "bye")))
     assert subtitles.check_against_audio(track, 7.1).lines[-1] == (6.0, 7.1, "bye")
+
+
+# --------------------------------------------------------------------------- words never lost
+
+def test_a_cue_with_an_unreadable_timing_is_named_not_dropped():
+    srt = ("1\n00:00:00,000 --> 00:00:01,000\nhello there\n\n"
+           "2\n-00:00:01,000 --> 00:00:02,000\nthese words\n\n"
+           "3\n00:00:02,000 --> 00:00:03,000\nagain\n")
+    with pytest.raises(S2AGInputError, match=r"line 6 .*not a cue timing.*would be lost"):
+        subtitles.parse_subtitles(srt, "'talk.srt'")
+    bad = "1\n00:00:01,000 --> 00:00:0x,000\nwords\n"
+    with pytest.raises(S2AGInputError, match="line 2"):
+        subtitles.parse_subtitles(bad)
+    with pytest.raises(S2AGInputError, match="run from 00 to 59"):
+        subtitles.parse_subtitles("1\n00:00:75,000 --> 00:00:80,000\nwords\n")
+
+
+def test_equal_and_reversed_cue_timings_say_which():
+    with pytest.raises(S2AGInputError, match="line 2 .*starts and ends at the same time"):
+        subtitles.parse_subtitles("1\n00:00:01,000 --> 00:00:01,000\nwords\n")
+    with pytest.raises(S2AGInputError, match="line 2 .*ends before it starts"):
+        subtitles.parse_subtitles("1\n00:00:02,000 --> 00:00:01,000\nwords\n")
+
+
+def test_webvtt_character_references_are_decoded():
+    vtt = "WEBVTT\n\n00:00.000 --> 00:02.000\nFish &amp; chips &lt;3 &#233;t&eacute;\n"
+    ((_, _, text),) = subtitles.parse_subtitles(vtt)
+    assert text == "Fish & chips <3 été"
+
+
+def test_word_timings_that_are_all_null_are_aligned_like_a_transcript():
+    data = {"words": [{"word": "hello", "start": None, "end": None},
+                      {"word": "world", "start": None, "end": None}]}
+    track = subtitles.parse_word_json(data)
+    assert track.text == "hello world" and track.words is None   # aligned to the speech
+
+
+def test_bad_word_entries_are_errors_that_name_the_word():
+    def words(*entries):
+        return {"words": list(entries)}
+    ok = {"word": "fine", "start": 0.0, "end": 0.4}
+    with pytest.raises(S2AGInputError, match="word 2: 'word' must be text, got null"):
+        subtitles.parse_word_json(words(ok, {"word": None, "start": 0.5, "end": 0.9}))
+    for bad in (float("nan"), -1.0, "1.5", float("inf")):
+        with pytest.raises(S2AGInputError, match="word 2: 'start' must be a time in seconds"):
+            subtitles.parse_word_json(words(ok, {"word": "x", "start": bad, "end": 2.0}))
+
+
+def test_word_timings_nested_too_deeply_are_refused_with_a_message():
+    with pytest.raises(S2AGInputError, match="nested too deeply"):
+        subtitles.parse_word_json("[" * 100_000 + "]" * 100_000)
