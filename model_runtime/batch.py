@@ -87,6 +87,9 @@ def _manifest_rows(path: Path) -> list[dict]:
             rows = json.loads(text)
         except json.JSONDecodeError as exc:
             raise S2AGInputError(f"{path}: not valid JSON ({exc})") from None
+        except RecursionError:
+            raise S2AGInputError(f"{path}: nested too deeply to be a manifest (a list of "
+                                 "{\"audio\", \"text\"} objects)") from None
         if isinstance(rows, dict):
             rows = rows.get("pairs")
         if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
@@ -137,12 +140,21 @@ def check_output_folder(folder) -> Path:
     return folder.resolve()
 
 
+def _name_max(folder: Path) -> int:
+    """The longest file name (bytes) the folder's file system takes; 255 where unknown."""
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (AttributeError, OSError, ValueError):
+        return 255
+
+
 def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: bool,
                  inputs=()) -> dict[str, dict[str, Path]]:
     """name -> kind -> path. Refuses, naming them all: existing files unless `overwrite`,
     existing things that are not files, two outputs on one path (also case-blind, as on macOS
     and Windows), and any output or partial file that is one of the `inputs`."""
     plan, existing, not_files, seen = {}, [], [], {}
+    name_max = _name_max(out_dir)
     protected = {Path(p).resolve() for p in inputs if p is not None}
     protected |= {Path(pair.audio).resolve() for pair in pairs}
     protected |= {Path(pair.text).resolve() for pair in pairs}
@@ -150,6 +162,12 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
         paths = {}
         for kind in kinds:
             p = out_dir / f"{pair.name}{OUTPUT_SUFFIXES[kind]}"
+            if len(os.fsencode(p.name)) > name_max:
+                raise S2AGInputError(f"the output name {p.name[:40]}... is "
+                                     f"{len(os.fsencode(p.name))} bytes long, more than the "
+                                     f"{name_max} its folder's file system allows: rename the "
+                                     "audio file, or give the pair a shorter name in a "
+                                     "--manifest")
             _inside(p, out_dir, "output")
             key = str(p).casefold()
             if key in seen:

@@ -397,6 +397,9 @@ def load_preset(path) -> dict[str, str | None]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as ex:
         raise S2AGInputError(f"the preset {path} is not valid JSON ({ex}); re-save it") from None
+    except RecursionError:
+        raise S2AGInputError(f"the preset {path} is nested too deeply to be a bone-map preset; "
+                             "re-save it") from None
     if not isinstance(data, dict) or data.get("format") != PRESET_FORMAT:
         raise S2AGInputError(f"{path} is not an S2AG bone-map preset (no \"format\": "
                              f"\"{PRESET_FORMAT}\")")

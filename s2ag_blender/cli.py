@@ -35,6 +35,7 @@ from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weight
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
+MAX_INT_PROPERTY = 2**31 - 1   # what Blender's integer settings (the seed, the frame) hold
 EXIT_INTERRUPTED = 130   # the shells' code for a run ended by Ctrl-C
 _FRACTIONAL_RATES = {23.976: 24, 29.97: 30, 47.952: 48, 59.94: 60}
 
@@ -191,6 +192,10 @@ def check_options(args) -> Options:
         raise UsageError("--variation and --expressiveness must be finite numbers, 0 or more")
     if args.rig is not None and args.blend is None:
         raise UsageError("--rig names an armature in --blend; give the .blend too")
+    for flag, value in (("--seed", args.seed), ("--seed-bvh-frame", args.seed_bvh_frame)):
+        if value is not None and not 0 <= value <= MAX_INT_PROPERTY:
+            raise UsageError(f"{flag} must be a whole number from 0 to {MAX_INT_PROPERTY}; "
+                             f"got {value}")
     if args.seed_bvh_frame is not None and args.seed_bvh is None:
         raise UsageError("--seed-bvh-frame picks a frame of --seed-bvh; give the BVH file too")
     args.seed_bvh_frame = args.seed_bvh_frame or 0

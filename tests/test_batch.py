@@ -178,3 +178,15 @@ def test_csv_manifest_with_a_byte_order_mark(tmp_path):
     _touch(tmp_path, "x.wav", "x.txt")
     (tmp_path / "m.csv").write_bytes("\ufeffaudio,text\nx.wav,x.txt\n".encode("utf-8"))
     assert [p.name for p in batch.pairs_from_manifest(tmp_path / "m.csv")] == ["x"]
+
+
+def test_an_output_name_too_long_for_the_file_system_is_refused_up_front(tmp_path):
+    pairs = [batch.Pair("x" * 250, tmp_path / "a.wav", tmp_path / "a.txt")]
+    with pytest.raises(S2AGInputError, match=r"bytes long, more than the 255 .* shorter name"):
+        batch.plan_outputs(pairs, tmp_path, ["blend", "rig_bvh"], overwrite=False)
+
+
+def test_a_manifest_nested_too_deeply_is_refused_with_a_message(tmp_path):
+    (tmp_path / "m.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(S2AGInputError, match="nested too deeply"):
+        batch.pairs_from_manifest(tmp_path / "m.json")

@@ -429,6 +429,7 @@ def test_presets_round_trip_and_refuse_to_overwrite(tmp_path):
     ('{"format": "s2ag-bone-map", "version": 1, "slots": {"tail": "x"}}', "unknown slot"),
     ('{"format": "s2ag-bone-map", "version": 1, "slots": {"head": ["x"]}}', "strings"),
     ('{"format": "s2ag-bone-map", "version": 1}', "no .slots."),
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
 ])
 def test_load_preset_rejects_bad_files(tmp_path, content, message):
     path = tmp_path / "bad.json"
