@@ -31,7 +31,7 @@ MAX_WORDS_PER_SECOND = 7.0
 END_TOLERANCE_S = 0.5
 
 _TIMESTAMP = r"(?:(\d+):)?(\d{1,2}):(\d{1,2})(?:[.,](\d{1,3}))?"
-_CUE_TIMING = re.compile(rf"^\s*{_TIMESTAMP}\s*-->\s*{_TIMESTAMP}")
+_CUE_TIMING = re.compile(rf"^\s*{_TIMESTAMP}\s*-->\s*{_TIMESTAMP}(?=\s|$)")  # then settings
 _TAG = re.compile(r"<[^>]*>|\{\\[^}]*\}")  # <i>, <v Name>, <00:01.000>, {\an8}
 _VTT_SKIPPED_BLOCKS = ("NOTE", "STYLE", "REGION")
 

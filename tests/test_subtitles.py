@@ -138,7 +138,7 @@ def test_a_cue_with_an_unreadable_timing_is_named_not_dropped():
     with pytest.raises(S2AGInputError, match=r"line 6 .*not a cue timing.*would be lost"):
         subtitles.parse_subtitles(srt, "'talk.srt'")
     bad = "1\n00:00:01,000 --> 00:00:0x,000\nwords\n"
-    with pytest.raises(S2AGInputError, match="line 2"):
+    with pytest.raises(S2AGInputError, match="line 2 .*not a cue timing"):
         subtitles.parse_subtitles(bad)
     with pytest.raises(S2AGInputError, match="run from 00 to 59"):
         subtitles.parse_subtitles("1\n00:00:75,000 --> 00:00:80,000\nwords\n")
