@@ -106,6 +106,21 @@ def qnormalize(q: np.ndarray) -> np.ndarray:
     return q / norm(q)
 
 
+def follow_weights(turn_a: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """How much of bone a's test turn (3, 3) each bone's turn (N, 3, 3) took over: 1 for a
+    rigid child, 0.5 half-followed, 0 none. A bone that did not turn at all (every channel
+    constrained) is followed by none."""
+    q = quat_from_matrix(np.concatenate([turn_a[None], turns]))
+    sin = np.linalg.norm(q[:, 1:], axis=-1)
+    angle = 2 * np.arctan2(sin, q[:, 0])
+    if angle[0] < 1e-6:
+        return np.zeros(len(turns))
+    axis = q[:, 1:] / np.maximum(sin, 1e-300)[:, None]
+    along = axis[1:] @ axis[0]
+    weight = np.clip(angle[1:] * along / angle[0], 0.0, 1.0)
+    return np.where(angle[1:] < 1e-4, 0.0, weight)
+
+
 def quat_from_matrix(m: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4), w >= 0 (Shepperd's method)."""
     m = np.asarray(m, np.float64)

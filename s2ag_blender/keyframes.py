@@ -112,18 +112,6 @@ def _rotation_of(m4: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _follow_weights(turn_a: np.ndarray, turns: np.ndarray) -> np.ndarray:
-    """How much of a's test turn (3, 3) each bone's turn (N, 3, 3) took over: 1 for a rigid
-    child, 0.5 half-followed, 0 none."""
-    q = retarget.quat_from_matrix(np.concatenate([turn_a[None], turns]))
-    sin = np.linalg.norm(q[:, 1:], axis=-1)
-    angle = 2 * np.arctan2(sin, q[:, 0])
-    axis = q[:, 1:] / np.maximum(sin, 1e-300)[:, None]
-    along = axis[1:] @ axis[0]
-    weight = np.clip(angle[1:] * along / angle[0], 0.0, 1.0)
-    return np.where(angle[1:] < 1e-4, 0.0, weight)
-
-
 def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
     """The mapped bones as Blender evaluates them now, for `retarget`.
 
@@ -156,7 +144,7 @@ def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
             after = _evaluated(obj, bones)
             _restore_pose_values(pb, saved[a])
             turns = _rotation_of(np.stack([after[b] for b in bones])) @ rot0_t
-            for b, w in zip(bones, _follow_weights(turns[k], turns)):
+            for b, w in zip(bones, retarget.follow_weights(turns[k], turns)):
                 if b != a:
                     weights[b, a] = float(w)
     finally:

@@ -255,4 +255,12 @@ def write(context, job: Job, motion: Motion, solved=None) -> list:
     except BaseException:
         snapshot.restore(obj, settings)
         raise
+    switched = sorted({n for a in written for n in a.get(keyframes.ROTATION_MODE_CHANGED, ())})
+    if switched:
+        shown = ", ".join(switched[:6]) + (f" and {len(switched) - 6} more"
+                                           if len(switched) > 6 else "")
+        job.warnings.append(f"{len(switched)} bones of '{obj.name}' were switched to "
+                            f"quaternion rotation to take the keys ({shown}); a driver or key "
+                            "on their Euler or axis-angle rotation no longer moves them "
+                            "(Undo switches them back)")
     return written

@@ -310,12 +310,13 @@ def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
 
 
 def test_a_users_rig_without_a_mesh_is_keyed_and_previewed(env, data_dir, tmp_path):
-    """--blend with a Mixamo-style rig (scaled, rotated, no mesh): keys on its bones and a
-    preview that shows it (a stand-in body is built for the video only)."""
+    """--blend with a Mixamo-style rig (scaled, rotated, no mesh, Euler bones): keys on its
+    bones, a preview that shows it (a stand-in body is built for the video only), and a
+    warning naming the bones switched to quaternion rotation."""
     installed, profile = env
     rig_blend = tmp_path / "mixamo_rig.blend"
     (tmp_path / "make").mkdir()
-    run_driver(HERE / "cli_rig_blend.py", rig_blend, tmp_path / "make")
+    run_driver(HERE / "cli_rig_blend.py", rig_blend, tmp_path / "make", "euler")
     before = rig_blend.read_bytes()
     audio = data_dir / LJ / "LJ001-0002.wav"
     out = tmp_path / "out"
@@ -325,6 +326,8 @@ def test_a_users_rig_without_a_mesh_is_keyed_and_previewed(env, data_dir, tmp_pa
                    "--samples", "2", "--fps", "24", "--engine", "numpy")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert rig_blend.read_bytes() == before            # the user's file is only read
+    assert "were switched to quaternion rotation to take the keys (mixamorig:" in proc.stderr
+    assert "Euler or axis-angle rotation no longer moves them" in proc.stderr
     frames = gray_frames(out / "LJ001-0002.mp4").astype(np.float64)
     background = np.median(frames[0])
     figure = np.abs(frames - background) > 8

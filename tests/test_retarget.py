@@ -394,3 +394,20 @@ def test_partial_follow_of_a_constrained_parent():
     mapping = {"spine": "chest", "neck": "neck", "head": "head"}
     quats = rt.retarget(rig, mapping, targets)
     assert check_directions(rig, mapping, quats, targets) < TOL_RAD
+
+
+def test_follow_weights_of_a_turned_and_an_unturnable_bone():
+    """The probe's follow weights: a rigid child takes all of the turn, a half-follower half;
+    a fully constrained bone does not turn, so nothing follows it (no division by zero)."""
+    import warnings
+
+    def turn(angle):
+        c, s = np.cos(angle), np.sin(angle)
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    turns = np.stack([turn(0.2), turn(0.2), turn(0.1), np.eye(3)])
+    np.testing.assert_allclose(rt.follow_weights(turns[0], turns), [1, 1, 0.5, 0],
+                               atol=1e-9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no "invalid value encountered in divide"
+        w = rt.follow_weights(np.eye(3), np.stack([np.eye(3), turn(0.2)]))
+    assert np.array_equal(w, [0.0, 0.0])
