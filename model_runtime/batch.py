@@ -33,6 +33,21 @@ class Pair:
     text: Path
 
 
+def not_a_file(path: Path) -> str | None:
+    """Why `path` cannot be read as an input file ("does not exist", "is a folder", ...),
+    or None when it is a regular file."""
+    path = Path(path)
+    if path.is_file():
+        return None
+    if path.is_dir():
+        return "is a folder, not a file"
+    if path.exists():
+        return "is not a regular file (a pipe, socket or device): give a file"
+    if path.is_symlink():
+        return "is a link to something that does not exist"
+    return "does not exist"
+
+
 def _inside(path: Path, folder: Path, what: str) -> Path:
     """`path` resolved; refuses one that leaves `folder` (.., absolute paths, symlinks)."""
     resolved = path.resolve()

@@ -162,8 +162,8 @@ def _pairs(args) -> list:
         if args.text is None:
             raise UsageError("--audio needs --text (the transcript or subtitles of the speech)")
         for flag, path in (("--audio", args.audio), ("--text", args.text)):
-            if not path.is_file():
-                raise UsageError(f"{flag} {path} does not exist")
+            if problem := batch.not_a_file(path):
+                raise UsageError(f"{flag} {path} {problem}")
         return [batch.Pair(args.audio.stem, args.audio, args.text)]
     if args.input_folder:
         return batch.pairs_from_folder(args.input_folder)
@@ -201,8 +201,8 @@ def check_options(args) -> Options:
     args.seed_bvh_frame = args.seed_bvh_frame or 0
     for flag, path in (("--blend", args.blend), ("--weights", args.weights),
                        ("--seed-bvh", args.seed_bvh)):
-        if path is not None and not path.is_file():
-            raise UsageError(f"{flag} {path} does not exist")
+        if path is not None and (problem := batch.not_a_file(path)):
+            raise UsageError(f"{flag} {path} {problem}")
     if args.blend is not None and args.blend.suffix.lower() != ".blend":
         raise UsageError(f"--blend {args.blend} is not a .blend file")
     if args.seed_bvh is not None:
@@ -262,8 +262,8 @@ def _checked_rig(blend: Path, obj):
 
 
 def _add_speech(scene, audio: Path):
-    if not audio.is_file():
-        raise S2AGInputError(f"the audio file {audio} does not exist")
+    if problem := batch.not_a_file(audio):
+        raise S2AGInputError(f"the audio file {audio} {problem}")
     se = scene.sequence_editor or scene.sequence_editor_create()
     strips = se.strips if hasattr(se, "strips") else se.sequences
     used = {s.channel for s in audio_source.sequencer_strips(scene)}

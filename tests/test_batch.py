@@ -190,3 +190,14 @@ def test_a_manifest_nested_too_deeply_is_refused_with_a_message(tmp_path):
     (tmp_path / "m.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(S2AGInputError, match="nested too deeply"):
         batch.pairs_from_manifest(tmp_path / "m.json")
+
+
+def test_inputs_that_are_not_files_say_what_they_are(tmp_path):
+    (tmp_path / "f.wav").write_bytes(b"x")
+    os.mkfifo(tmp_path / "pipe.wav")
+    (tmp_path / "dangling.wav").symlink_to(tmp_path / "gone.wav")
+    assert batch.not_a_file(tmp_path / "f.wav") is None
+    assert batch.not_a_file(tmp_path) == "is a folder, not a file"
+    assert "not a regular file" in batch.not_a_file(tmp_path / "pipe.wav")
+    assert "link to something that does not exist" in batch.not_a_file(tmp_path / "dangling.wav")
+    assert batch.not_a_file(tmp_path / "nope.wav") == "does not exist"

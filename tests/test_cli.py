@@ -245,6 +245,7 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         (["--out", out, "--blend", no_rig, "--outputs", "bvh"], "has no armature"),
         (["--out", out, "--seed", "99999999999999999999999"], "--seed must be a whole number"),
         (["--out", out, "--seed", "-1"], "--seed must be a whole number from 0"),
+        (["--out", out, "--seed-bvh", tmp_path], "is a folder, not a file"),
     ]
     for extra, message in cases:
         proc = run_cli(installed, profile, "--audio", audio, "--text", text, *extra)
