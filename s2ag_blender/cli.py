@@ -373,7 +373,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     strip = _add_speech(scene, Path(pair.audio))
     _configure(scene, obj, pair, opts, strip)
     bar.update("reading", 0.0)
-    job = pipeline.prepare(bpy.context)
+    job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name])
     motion = pipeline.run(job, progress=lambda d, t: bar.update("generating", 0.6 * d / t))
     bar.update("keying", 0.6)
     written = pipeline.write(bpy.context, job, motion)

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..model_runtime import backend, blas_kernels, bvh, retarget, skeleton, subtitles
+from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, skeleton,
+                             subtitles)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import Request, generate
@@ -101,8 +102,9 @@ def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
     return mapped, warnings, detected
 
 
-def prepare(context) -> Job:
-    """Read and check everything on the main thread; raises S2AGInputError, changes nothing."""
+def prepare(context, saving: bool = False) -> Job:
+    """Read and check everything on the main thread; raises S2AGInputError, changes nothing.
+    `saving`: a .blend will be saved with the takes (the memory check counts the save)."""
     # Before any worker starts: a BLAS kernel switch that register() had to leave (other
     # Python threads were running then) goes ahead now if it can; a no-op once done.
     blas_kernels.use_cpu_kernels()
@@ -129,6 +131,11 @@ def prepare(context) -> Job:
                                              frame=frame)
     style, style_name = _style(settings, bundle)
     k = int(settings.n_samples)
+    rate = scene.render.fps / scene.render.fps_base
+    need = memory_budget.estimate(speech.duration_s, rate, k,
+                                  len({b for b in mapping.values() if b}), saving)
+    if note := memory_budget.check(need, speech.duration_s, rate, k):
+        warnings = [*warnings, note]
     request = Request(speech=speech.samples, sample_rate=16000, n_samples=k, style=style,
                       seed_pose=seed, **track.request_fields())
     return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=settings.engine,
