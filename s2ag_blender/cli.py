@@ -7,9 +7,10 @@ Every option and input is checked before anything is written; each pair's output
 written into a private folder made for it inside the output folder and moved into place only
 when all of them are done, never onto a file that appeared meanwhile (unless --overwrite), so
 a failure leaves nothing half-written and nothing of anyone else's replaced. Exit status: 0
-all done, 1 some pairs failed (each is reported with its reason), 2 bad options or inputs
-(nothing was done), 130 interrupted (Ctrl-C or SIGTERM: the pairs finished are kept, the
-one being written is removed).
+all done, 1 some pairs of a batch failed (each is reported with its reason), 2 bad options
+or inputs (nothing was done; also a single pair whose speech or text is unusable), 130
+interrupted (Ctrl-C or SIGTERM: the pairs finished are kept, the one being written is
+removed).
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                "speech.\nOutputs go to --out as <name>.blend, <name>.bvh (the generated "
                "10-joint motion), <name>.rig.bvh (the keyed rig, Blender's exporter) and "
                "<name>.mp4. Existing files are refused unless --overwrite.\nExit status: 0 "
-               "done, 1 some pairs failed, 2 bad options or inputs, 130 interrupted (Ctrl-C; "
+               "done, 1 some pairs of a batch failed, 2 bad options or inputs (also a single "
+               "pair's unusable speech or text), 130 interrupted (Ctrl-C; "
                "finished pairs are kept).")
     src = ap.add_argument_group("inputs")
     src.add_argument("--audio", type=Path, help="a speech file (WAV, FLAC, OGG, MP3...)")
@@ -464,6 +466,7 @@ def main(argv=None) -> int:
             except (S2AGInputError, UsageError) as exc:
                 bar.done(f"FAILED: {exc}")
                 done.failed.append((pair.name, str(exc)))
+                done.bad_input = True
                 continue
             except Exception as exc:  # a bug or a Blender error: report it, go on
                 import traceback
@@ -484,6 +487,8 @@ def main(argv=None) -> int:
     done.report()
     if done.interrupted:
         return EXIT_INTERRUPTED
+    if done.failed and len(opts.pairs) == 1 and done.bad_input:
+        return 2   # the one pair's own speech or text was unusable: a bad input, nothing done
     return 1 if done.failed else 0
 
 
@@ -499,6 +504,7 @@ class _Progress:
     results: list = field(default_factory=list)
     failed: list = field(default_factory=list)
     interrupted: bool = False
+    bad_input: bool = False     # a pair failed on its own inputs (not on a bug)
 
     def report(self) -> None:
         n = len(self.opts.pairs)

@@ -253,6 +253,10 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         assert message in proc.stderr, (extra, proc.stderr)
     proc = run_cli(installed, profile, "--manifest", inside / "lines.csv", "--out", out)
     assert proc.returncode == 2 and "outside" in proc.stderr, proc.stderr
+    broken = tmp_path / "broken.wav"               # one pair whose speech is unusable
+    broken.write_bytes(b"RIFF\x10\x00\x00\x00WAVEjunk" + bytes(64))
+    proc = run_cli(installed, profile, "--audio", broken, "--text", text, "--out", out)
+    assert proc.returncode == 2 and "broken.wav" in proc.stdout, proc.stdout + proc.stderr
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
     assert mine.read_bytes() == b"the user's own file"   # never overwritten silently
     # --overwrite replaces it, through a partial file.
