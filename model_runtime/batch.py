@@ -21,7 +21,7 @@ from pathlib import Path
 
 from .errors import S2AGInputError
 
-AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif")
+AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif", ".m4a", ".opus")
 TEXT_SUFFIXES = (".txt", ".srt", ".vtt", ".json")
 OUTPUT_SUFFIXES = {"blend": ".blend", "bvh": ".bvh", "rig_bvh": ".rig.bvh", "mp4": ".mp4"}
 
@@ -48,13 +48,13 @@ def not_a_file(path: Path) -> str | None:
     return "does not exist"
 
 
-def _inside(path: Path, folder: Path, what: str) -> Path:
+def _inside(path: Path, folder: Path, what: str,
+            rule: str = "manifest paths must stay inside the manifest's folder") -> Path:
     """`path` resolved; refuses one that leaves `folder` (.., absolute paths, symlinks)."""
     resolved = path.resolve()
     root = folder.resolve()
     if resolved != root and root not in resolved.parents:
-        raise S2AGInputError(f"{what} '{path}' is outside {root}: manifest paths must stay "
-                             "inside the manifest's folder")
+        raise S2AGInputError(f"{what} '{path}' is outside {root}: {rule}")
     return resolved
 
 
@@ -183,7 +183,9 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
                                      f"{name_max} its folder's file system allows: rename the "
                                      "audio file, or give the pair a shorter name in a "
                                      "--manifest")
-            _inside(p, out_dir, "output")
+            _inside(p, out_dir, "the output", "it is a link that leads out of the output "
+                    "folder, and outputs are never written through links; remove the link or "
+                    "choose another --out")
             key = str(p).casefold()
             if key in seen:
                 raise S2AGInputError(f"'{pair.name}' and '{seen[key]}' would both write "

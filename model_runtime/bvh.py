@@ -317,6 +317,11 @@ def seed_pose_from_bvh(path, frame: int = 0, mean_dir_vec=TED_MEAN_DIR_VEC) -> n
     n = len(bvh.frames)
     if not 0 <= frame < n:
         raise S2AGInputError(f"{path}: seed frame {frame} is outside the file's frames 0-{n - 1}")
+    if not np.isfinite(bvh.frames[frame]).all():
+        bad = int(np.count_nonzero(~np.isfinite(bvh.frames[frame])))
+        raise S2AGInputError(f"{path}: frame {frame} has {bad} channel values that are not "
+                             "numbers (NaN or infinite); pick another frame or export the BVH "
+                             "again")
     one = replace(bvh, frames=bvh.frames[frame:frame + 1])
     pos, rot = bvh_forward_kinematics(one)
     pos, tails = pos[0], bone_tails(bvh, pos, rot)[0]

@@ -242,7 +242,7 @@ def read_text_file(path) -> TextTrack:
     path = Path(path)
     if not path.is_file():
         raise S2AGInputError(f"the text file {path} does not exist; choose the transcript or "
-                             "subtitle file in the S2AG panel")
+                             "subtitle file that goes with the speech")
     return parse_text_source(read_transcript(path), path.name)
 
 

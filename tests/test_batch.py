@@ -201,3 +201,18 @@ def test_inputs_that_are_not_files_say_what_they_are(tmp_path):
     assert "not a regular file" in batch.not_a_file(tmp_path / "pipe.wav")
     assert "link to something that does not exist" in batch.not_a_file(tmp_path / "dangling.wav")
     assert batch.not_a_file(tmp_path / "nope.wav") == "does not exist"
+
+
+def test_an_output_that_is_a_link_out_of_the_folder_is_named_as_such(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.bvh").symlink_to(tmp_path / "elsewhere.bvh")
+    pairs = [batch.Pair("a", tmp_path / "a.wav", tmp_path / "a.txt")]
+    with pytest.raises(S2AGInputError, match="a link that leads out of the output folder") as e:
+        batch.plan_outputs(pairs, out, ["bvh"], overwrite=True)
+    assert "manifest" not in str(e.value)
+
+
+def test_a_folder_of_m4a_and_opus_speech_is_paired(tmp_path):
+    _touch(tmp_path, "a.m4a", "a.txt", "b.opus", "b.txt")
+    assert [p.name for p in batch.pairs_from_folder(tmp_path)] == ["a", "b"]

@@ -104,3 +104,15 @@ def test_a_bone_sweeping_past_the_opposite_of_its_rest_does_not_flip(tmp_path):
     direction = tails[:, j] - pos[:, j]
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
     assert np.abs(direction - d[:, 4] @ bvh.TED_TO_BVH.T).max() < 1e-4   # still exact
+
+
+def test_a_seed_frame_full_of_nan_says_so(tmp_path):
+    path = tmp_path / "m.bvh"
+    text = bvh.ten_joint_bvh_text(_motion(spread=0.12), 15)
+    head, motion = text.split("MOTION\n")
+    lines = motion.split("\n")                      # "Frames:", "Frame Time:", frame 0, ...
+    lines[2] = " ".join("nan" for _ in lines[2].split())
+    path.write_text(head + "MOTION\n" + "\n".join(lines))
+    with pytest.raises(S2AGInputError, match="frame 0 has .* not numbers .*pick another frame"):
+        bvh.seed_pose_from_bvh(path, 0)
+    assert bvh.seed_pose_from_bvh(path, 1).shape == (27,)
