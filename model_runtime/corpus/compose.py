@@ -39,14 +39,13 @@ from . import gesture_space, prosody
 from .bandai import MotionClip
 
 MERGE_GAP = 4        # frames of silence (0.27 s) that do not end a phrase
-PREP, RETRACT = 4, 4  # frames of preparation before and retraction after a phrase
+PREP, RETRACT = 4, 6  # frames of preparation before and retraction after a phrase
 MIN_REST = 4         # units closer than this are one unit
 MAX_UNIT, MIN_UNIT = 40, 16  # longer units are split into parts of at least MIN_UNIT frames
-PAUSE_RATE = 0.05    # captured-motion rate in silent frames inside a unit (a hold)
+PAUSE_RATE = 0.12    # captured-motion rate in silent frames inside a unit (a hold)
 # ... and in speech: faster where the onset strength (spectral flux) is high, so the hands
 # move most on the syllables the speech stresses and slow down between them
-ONSET_RATE = (0.03, 3.0)
-FLUX_SMOOTH = 3      # frames of smoothing of the onset strength that sets that rate
+ONSET_RATE = (0.1, 2.5)
 MIN_SPEED, MAX_SPEED = 0.5, 1.7
 JOIN = 3             # cross-fade frames at a unit's ends and between clips
 IDLE_SPEED = 0.12    # m/s: slower wrists than this at a clip's ends are idle, trimmed
@@ -295,7 +294,7 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
     top = np.percentile(loud[voiced], 95) if voiced.any() else loud.max()
     level = _smooth(np.clip((loud - (top - 25.0)) / 25.0, 0.0, 1.0), 7)
     base_amp = pool.amplitude[style] * (0.75 + 0.5 * arousal)
-    flux = _smooth(np.clip(speech.onset.astype(np.float64), 0.0, 1.0), FLUX_SMOOTH)
+    flux = _smooth(np.clip(speech.onset.astype(np.float64), 0.0, 1.0), 3)
     names, in_unit = [], np.zeros(n, bool)
     for a, b, joined_before, joined_after in unit_spans(voiced, level):
         a = max(a - JOIN, 0) if joined_before else a   # overlap the phrase before
