@@ -466,7 +466,8 @@ def main(argv=None) -> int:
             except (S2AGInputError, UsageError) as exc:
                 bar.done(f"FAILED: {exc}")
                 done.failed.append((pair.name, str(exc)))
-                done.bad_input = True
+                # a file that appeared meanwhile is a clash with another writer, not bad input
+                done.bad_input = not isinstance(exc, batch.OutputAppeared)
                 continue
             except Exception as exc:  # a bug or a Blender error: report it, go on
                 import traceback
