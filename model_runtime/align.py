@@ -254,8 +254,20 @@ def align_words(transcript_or_tokens, wav16k, sr: int = 16000, line_timings=None
     if not words:
         raise S2AGInputError("the transcript has no words to align; write the spoken text in it")
     if not segments:
-        raise S2AGInputError(
-            "no speech found in the audio (it is silent or has no level changes); "
-            "check the sound file, or give timed subtitle lines"
-        )
+        raise S2AGInputError(_no_speech_message(wav16k, sr))
     return _place_over_segments(words, segments, weight)
+
+
+def _no_speech_message(wav16k, sr: int) -> str:
+    """Why no speech was found: too quiet, or loud but steady (noise, hum, music)."""
+    levels = frame_levels_db(wav16k, sr)
+    loud = float(np.percentile(levels, 95)) if levels.size else -120.0
+    spread = float(np.percentile(levels, 95) - np.percentile(levels, 5)) if levels.size else 0.0
+    advice = ("check the sound file, or give timed subtitle lines or word timings so the "
+              "words need no aligning")
+    if loud > -45.0:
+        return (f"no speech found in the audio: it is loud ({loud:.0f} dBFS) but its level "
+                f"hardly changes ({spread:.0f} dB between its quiet and loud parts), as with "
+                f"steady noise, hum or music without pauses, so the words cannot be placed; "
+                f"{advice}")
+    return f"no speech found in the audio: it is very quiet ({loud:.0f} dBFS); {advice}"

@@ -125,14 +125,15 @@ def test_segments_of_synthetic_bursts():
     np.testing.assert_allclose(segments, widened, atol=0.03)
 
 
-@pytest.mark.parametrize("wav", [
-    np.zeros(SR * 2, dtype=np.float32),
-    0.05 * np.random.default_rng(1).standard_normal(SR * 2),  # steady noise, no level changes
-    np.zeros(0, dtype=np.float32),
+@pytest.mark.parametrize("wav, why", [
+    (np.zeros(SR * 2, dtype=np.float32), "very quiet"),
+    # steady noise: loud, but no level changes to tell words apart (not "silent")
+    (0.05 * np.random.default_rng(1).standard_normal(SR * 2), "loud .* hardly changes"),
+    (np.zeros(0, dtype=np.float32), "very quiet"),
 ])
-def test_no_speech(wav):
+def test_no_speech(wav, why):
     assert speech_segments(wav, SR) == []
-    with pytest.raises(S2AGInputError, match="no speech found in the audio"):
+    with pytest.raises(S2AGInputError, match=f"no speech found in the audio: it is {why}"):
         align_words("hello there", wav, SR)
 
 
