@@ -120,8 +120,12 @@ def from_strip(scene, strip) -> Speech:
     offset_s += float(getattr(strip, "sound_offset", 0.0))
     length_s = (strip.frame_final_end - strip.frame_final_start) / fps
     first = max(0, int(round(offset_s * rate)))
-    heard = signal[first:first + int(round(length_s * rate))]
     what = f"the sound strip '{strip.name}' ({path})"
+    if first >= len(signal):
+        raise S2AGInputError(f"{what} starts {offset_s:.2f} s into its sound, past the sound's "
+                             f"end at {len(signal) / rate:.2f} s, so nothing of it plays; set "
+                             "its sound offset (or trim) back within the sound")
+    heard = signal[first:first + int(round(length_s * rate))]
     return Speech(_checked_16k(heard, rate, what), strip.name, int(strip.frame_final_start))
 
 

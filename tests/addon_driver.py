@@ -197,6 +197,12 @@ def happy_path(bpy, pipeline, skeleton, r, weights, wav, work):
     r["assigned_after_undo"] = (obj.animation_data.action.name
                                 if obj.animation_data and obj.animation_data.action else None)
     r["takes_after_undo"] = len(bpy.context.scene.s2ag.takes)
+    # A sound offset past the end of its sound: nothing of the strip plays.
+    moved = bpy.context.scene.sequence_editor.strips["austen"]
+    moved.sound_offset = 600.0
+    r["offset_past_end"] = _call(bpy.ops.s2ag.animate, 'EXEC_DEFAULT')
+    r["actions_after_offset"] = sorted(a.name for a in bpy.data.actions)
+    moved.sound_offset = 0.0
     return obj.name
 
 

@@ -103,6 +103,9 @@ def test_one_undo_removes_the_whole_batch(run):
     assert r["undo"] == ["FINISHED"], r["undo_error"]
     assert r["actions_after_undo"] == r["actions_before"]
     assert r["assigned_after_undo"] is None and r["takes_after_undo"] == 0
+    result, error = r["offset_past_end"]       # a sound offset past the sound's end
+    assert result is None and "past the sound's end" in error, r["offset_past_end"]
+    assert r["actions_after_offset"] == r["actions_after_undo"]   # nothing written
 
 
 def test_the_worker_thread_reports_progress_cancels_and_errors(run):
