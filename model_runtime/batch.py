@@ -242,6 +242,8 @@ def remove_folder(folder: Path) -> None:
 
 
 def _alive(pid: int) -> bool:
+    if os.name == "nt":
+        return True   # os.kill(pid, 0) would terminate the process there: never judge
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
