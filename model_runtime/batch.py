@@ -15,11 +15,12 @@ import csv
 import json
 import os
 import re
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import S2AGInputError
+from .errors import S2AGInputError, listed
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif", ".m4a", ".opus")
 TEXT_SUFFIXES = (".txt", ".srt", ".vtt", ".json")
@@ -177,9 +178,9 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
         paths = {}
         for kind in kinds:
             p = out_dir / f"{pair.name}{OUTPUT_SUFFIXES[kind]}"
-            if len(os.fsencode(p.name)) > name_max:
+            if (size := len(os.fsencode(p.name))) > name_max:
                 raise S2AGInputError(f"the output name {p.name[:40]}... is "
-                                     f"{len(os.fsencode(p.name))} bytes long, more than the "
+                                     f"{size} bytes long, more than the "
                                      f"{name_max} its folder's file system allows: rename the "
                                      "audio file, or give the pair a shorter name in a "
                                      "--manifest")
@@ -202,8 +203,7 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
         raise S2AGInputError(f"{out_dir} holds {', '.join(not_files[:5])} that are not plain "
                              "files (folders or links): they are never replaced; move them away")
     if existing and not overwrite:
-        shown = ", ".join(existing[:5]) + (f" and {len(existing) - 5} more"
-                                           if len(existing) > 5 else "")
+        shown = listed(existing, 5)
         raise S2AGInputError(f"{out_dir} already holds {shown}: pass --overwrite to replace "
                              "them, or choose another output folder")
     return plan
@@ -232,13 +232,7 @@ def partial_path(final: Path, folder: Path) -> Path:
 def remove_folder(folder: Path) -> None:
     """A private folder and the files in it; links in it are removed, never followed."""
     with contextlib.suppress(FileNotFoundError):
-        for entry in os.scandir(folder):
-            if entry.is_dir(follow_symlinks=False):
-                remove_folder(Path(entry.path))
-            else:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(entry.path)
-        os.rmdir(folder)
+        shutil.rmtree(folder)
 
 
 def _alive(pid: int) -> bool:
@@ -308,21 +302,25 @@ def commit(partials: dict, finals: dict, replaceable=frozenset()) -> None:
 
 
 def _place_new(partial: Path, final: Path) -> None:
-    """partial -> final, never replacing: a hard link refuses an existing name atomically."""
+    """partial -> final, never replacing what is there by now."""
     try:
-        os.link(partial, final, follow_symlinks=False)
+        _link_into_place(partial, final)
     except FileExistsError:
         raise OutputAppeared(f"{final} appeared while this run was going (saved by someone "
                              "else, or another run into the same folder): it was left as it "
                              "is and this pair's outputs were not written; rerun with "
                              "--overwrite to replace it, or choose another --out") from None
-    except OSError:   # a file system without hard links: claim the name, then move onto it
-        try:
-            os.close(os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
-        except FileExistsError:
-            raise OutputAppeared(f"{final} appeared while this run was going: it was left "
-                                 "as it is and this pair's outputs were not written; rerun "
-                                 "with --overwrite, or choose another --out") from None
+
+
+def _link_into_place(partial: Path, final: Path) -> None:
+    """A hard link refuses an existing name atomically; on a file system without hard links
+    the name is claimed first (refused if taken), then moved onto."""
+    try:
+        os.link(partial, final, follow_symlinks=False)
+    except FileExistsError:
+        raise
+    except OSError:
+        os.close(os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
         os.replace(partial, final)
         return
     os.unlink(partial)

@@ -27,7 +27,7 @@ import numpy as np
 
 from .config import ModelConfig, expected_shapes, tcn_aliases
 from .atomic_file import write_atomically
-from .errors import S2AGInputError
+from .errors import S2AGInputError, listed
 
 FORMAT_NAME = "s2ag-weights"
 FORMAT_VERSION = 1
@@ -70,9 +70,7 @@ def _is_count_key(key: str) -> bool:
 
 
 def _examples(keys, n: int = 4) -> str:
-    keys = sorted(keys)
-    shown = ", ".join(keys[:n])
-    return shown + (f" and {len(keys) - n} more" if len(keys) > n else "")
+    return listed(sorted(keys), n)
 
 
 def check_tensors(cfg: ModelConfig, tensors: dict, part: str) -> None:

@@ -380,7 +380,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     bar.update("keying", 0.6)
     written = pipeline.write(bpy.context, job, motion)
     scene.s2ag.style_sample = a.sample
-    rate = scene.render.fps / scene.render.fps_base
+    rate = audio_source.scene_fps(scene)
     first = job.frame_start
     duration = len(job.request.speech) / job.request.sample_rate
     last = first + max(int(round(duration * rate)), 1) - 1

@@ -17,7 +17,7 @@ import numpy as np
 from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, skeleton,
                              subtitles)
 from ..model_runtime.bone_map import SLOTS
-from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.errors import S2AGInputError, listed
 from ..model_runtime.generate import Request, generate
 from ..model_runtime.synthesis import FPS as MODEL_FPS
 from ..model_runtime.synthesis import Motion, Style
@@ -131,7 +131,7 @@ def prepare(context, saving: bool = False) -> Job:
                                              frame=frame)
     style, style_name = _style(settings, bundle)
     k = int(settings.n_samples)
-    rate = scene.render.fps / scene.render.fps_base
+    rate = audio_source.scene_fps(scene)
     need = memory_budget.estimate(speech.duration_s, rate, k,
                                   len({b for b in mapping.values() if b}), saving)
     if note := memory_budget.check(need, speech.duration_s, rate, k):
@@ -264,10 +264,9 @@ def write(context, job: Job, motion: Motion, solved=None) -> list:
         raise
     switched = sorted({n for a in written for n in a.get(keyframes.ROTATION_MODE_CHANGED, ())})
     if switched:
-        shown = ", ".join(switched[:6]) + (f" and {len(switched) - 6} more"
-                                           if len(switched) > 6 else "")
         job.warnings.append(f"{len(switched)} bones of '{obj.name}' were switched to "
-                            f"quaternion rotation to take the keys ({shown}); a driver or key "
-                            "on their Euler or axis-angle rotation no longer moves them "
+                            f"quaternion rotation to take the keys ({listed(switched, 6)}); "
+                            "a driver or key on their Euler or axis-angle rotation no longer "
+                            "moves them "
                             "(Undo switches them back)")
     return written
