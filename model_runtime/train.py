@@ -38,6 +38,7 @@ import torch
 from .config import VARIANTS, preset
 from .corpus.store import WINDOW_SAMPLES, Corpus
 from .errors import S2AGInputError
+from .synthesis import STRIDE_FRAMES as SYNTHESIS_STRIDE
 from .model_torch import canonical_tensors, load_tensors
 from .training_step import Batch, LossWeights, S2AGTrainer, huber
 from .weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
@@ -48,7 +49,7 @@ LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity", "seed_huber")
 LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
-                   "extra_vocab", "gan_warmup_steps", "seed_follow")
+                   "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed")
 
 
 # --------------------------------------------------------------------------- data
@@ -58,10 +59,11 @@ class WindowData:
     """One split's windows as tensors, and batches of them."""
 
     def __init__(self, corpus: Corpus, split: str, variant: str):
-        keys = ["target", "words", "speaker"] + (["wave_start"] if variant == "no_mfcc"
-                                                 else ["mfcc"])
+        keys = ["target", "words", "speaker", "utterance", "start_frame"] + (
+            ["wave_start"] if variant == "no_mfcc" else ["mfcc"])
         w = corpus.windows(split, keys)
         self.n = len(w["target"])
+        self.previous = previous_windows(w["utterance"], w["start_frame"], SYNTHESIS_STRIDE)
         self.target = torch.from_numpy(w["target"].astype(np.float32))
         self.words = torch.from_numpy(w["words"].astype(np.int64))
         self.speaker = torch.from_numpy(np.maximum(w["speaker"], 0).astype(np.int64))
@@ -83,6 +85,27 @@ class WindowData:
         else:
             audio = self.mfcc[idx]
         return Batch(pre, self.words[idx], audio, self.speaker[idx], target)
+
+
+    def self_seed_rows(self, idx: np.ndarray, fraction: float, rng) -> tuple | None:
+        """Which rows of batch idx to self-seed (those whose earlier window exists, each with
+        probability `fraction`), and the batch of their earlier windows; None for none."""
+        prev = self.previous[idx]
+        rows = np.flatnonzero((prev >= 0) & (rng.random(len(idx)) < fraction))
+        if fraction <= 0 or not len(rows):
+            return None
+        return torch.from_numpy(rows), self.batch(prev[rows])
+
+
+def previous_windows(utterance: np.ndarray, start_frame: np.ndarray, gap: int) -> np.ndarray:
+    """For each window, the index of the window of its utterance starting `gap` frames
+    earlier, or -1 where there is none (the utterance's start, or a dropped window)."""
+    key = utterance.astype(np.int64) * 1_000_000 + start_frame.astype(np.int64)
+    order = np.argsort(key, kind="stable")
+    want = key - gap
+    at = np.clip(np.searchsorted(key[order], want), 0, len(key) - 1)
+    found = key[order][at] == want
+    return np.where(found, order[at], -1)
 
 
 def epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
@@ -274,6 +297,10 @@ def parse_args(argv=None):
                     help="extra weight of the seed frames in the Huber loss (0: the "
                          "reference's equal weight); makes each window continue from the "
                          "last one's end, so 2 s joins do not pop")
+    ap.add_argument("--self-seed", type=float, default=0.0,
+                    help="fraction of the windows seeded, as at synthesis, with the "
+                         "generator's own end of the window 2 s earlier (0: captured seeds "
+                         "only, the reference)")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
     ap.add_argument("--snapshot-steps", type=int, default=0,
@@ -434,7 +461,9 @@ def run(args) -> dict:
             epoch, k = divmod(step, per_epoch)
             idx = epoch_order(args.seed, epoch, train.n)[k * args.batch:(k + 1) * args.batch]
             ts = time.time()
-            losses = trainer.step(train.batch(idx))
+            prev = train.self_seed_rows(idx, args.self_seed,
+                                        np.random.default_rng([args.seed, 2000 + step]))
+            losses = trainer.step(train.batch(idx), prev)
             step += 1
             dt = time.time() - ts
             recent = (recent + [losses])[-100:]

@@ -7,12 +7,19 @@ Our one addition, off by default: `seed_follow` * 500 * Huber on the seed frames
 reference weighs the 4 seed frames like the other 30, and a short training learns to ignore
 them; at synthesis the next window then starts away from where the last one ended (a pop
 at every 2 s join). Weighting them makes the generator continue from its seed.
+A second addition, also off by default: self-seeding. At synthesis a window's seed is the
+previous window's own output, not captured motion; trained only on captured seeds, the
+generator either ignores the seed (pops) or, made to follow it, carries the captured
+motion's momentum on into pauses. A self-seeded window gets as its seed the generator's own
+last 4 frames of the window 30 frames earlier (as synthesis would), and as the target of its
+seed frames a ramp from that seed to the captured motion: continue from where you are, then
+follow the speech.
 Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch.nn import functional as F
@@ -21,6 +28,8 @@ from .config import ModelConfig
 from .model_torch import PoseGenerator, build_discriminator
 
 LOG_EPS = 1e-8
+# the weight of the new window's frames in synthesis' 4-frame cross-fade
+SEED_RAMP = (0.2, 0.4, 0.6, 0.8)
 
 
 @dataclass(frozen=True)
@@ -78,10 +87,30 @@ class S2AGTrainer:
         self.gan_warmup_steps = gan_warmup_steps
         self.steps = 0
 
-    def step(self, batch: Batch) -> dict:
+    def self_seeded(self, b: Batch, rows: torch.Tensor, prev: Batch) -> tuple[Batch, torch.Tensor]:
+        """Batch b with rows `rows` seeded by the generator's own end of `prev` (the windows
+        30 frames earlier), and the regression target whose seed frames ramp from it."""
+        n_seed = self.cfg.n_pre_poses
+        self.gen.eval()
+        with torch.no_grad():
+            tail = self.gen(prev.pre_seq, prev.words, prev.audio, prev.speakers)[0][:, -n_seed:]
+        self.gen.train()
+        pre_seq = b.pre_seq.clone()
+        pre_seq[rows, :n_seed, :-1] = tail
+        ramp = torch.tensor(SEED_RAMP, device=tail.device).view(1, -1, 1)
+        target = b.target.clone()
+        target[rows, :n_seed] = tail * (1 - ramp) + b.target[rows, :n_seed] * ramp
+        return replace(b, pre_seq=pre_seq), target
+
+    def step(self, batch: Batch, prev: tuple | None = None) -> dict:
+        """One step; `prev` = (rows, batch of the windows 30 frames before those rows) to
+        self-seed them."""
         self.gen.train()
         self.disc.train()
         b = batch.to(self.device)
+        reg_target = b.target
+        if prev is not None:
+            b, reg_target = self.self_seeded(b, prev[0].to(self.device), prev[1].to(self.device))
         use_gan = self.steps >= self.gan_warmup_steps
         losses = {}
         if use_gan:
@@ -95,9 +124,9 @@ class S2AGTrainer:
             losses["disc"] = d_loss.item()
 
         out, z, mu, log_var = self.gen(b.pre_seq, b.words, b.audio, b.speakers)
-        regression = huber(out, b.target, 0.1)
+        regression = huber(out, reg_target, 0.1)
         n_seed = self.cfg.n_pre_poses
-        seed_term = huber(out[:, :n_seed], b.target[:, :n_seed], 0.1)
+        seed_term = huber(out[:, :n_seed], reg_target[:, :n_seed], 0.1)
         other = b.speakers[torch.randperm(len(b.speakers), device=b.speakers.device)]
         out_other, z_other, _, _ = self.gen(b.pre_seq, b.words, b.audio, other)
         div = diversity_term(out, out_other, z, z_other)

@@ -110,3 +110,42 @@ def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
     rows = list(csv.reader(open(log)))
     assert rows[0] == old[0] and "seed_huber" not in rows[0]
     assert {len(r) for r in rows} == {len(old[0])}
+
+
+def test_previous_windows_finds_the_window_two_seconds_earlier():
+    utt = np.array([0, 0, 0, 0, 1, 1, 1])
+    start = np.array([0, 10, 30, 40, 0, 30, 60])
+    assert train.previous_windows(utt, start, 30).tolist() == [-1, -1, 0, 1, -1, 4, 5]
+
+
+def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
+    """Self-seeded rows get the generator's own last 4 frames of the earlier window as seed and
+    a target ramping from that seed to the captured motion; other rows keep captured seeds."""
+    from model_runtime.corpus.store import Corpus
+    from model_runtime.training_step import SEED_RAMP
+    data = train.WindowData(Corpus(corpus_dir), "train", "s2ag")
+    idx = np.flatnonzero(data.previous >= 0)[:6]
+    assert len(idx) == 6
+    rows, prev = data.self_seed_rows(idx, 1.0, np.random.default_rng(0))
+    assert rows.tolist() == list(range(6))
+    assert data.self_seed_rows(idx, 0.0, np.random.default_rng(0)) is None
+    cfg = _run(corpus_dir, tmp_path / "plain", 1)["config"]
+    trainer = train.S2AGTrainer(train.preset("compact", n_words=cfg["n_words"],
+                                             n_speakers=cfg["n_speakers"]))
+    batch = data.batch(idx)
+    prev3 = data.batch(data.previous[idx[:3]])
+    train.torch.manual_seed(5)   # the generator draws its style noise
+    seeded, target = trainer.self_seeded(batch, rows[:3], prev3)
+    trainer.gen.eval()
+    train.torch.manual_seed(5)
+    with train.torch.no_grad():
+        tail = trainer.gen(prev.pre_seq[:3], prev.words[:3], prev.audio[:3],
+                           prev.speakers[:3])[0][:, -4:]
+    assert train.torch.allclose(seeded.pre_seq[:3, :4, :-1], tail, atol=1e-6)
+    assert train.torch.equal(seeded.pre_seq[3:], batch.pre_seq[3:])
+    ramp = train.torch.tensor(SEED_RAMP).view(1, -1, 1)
+    assert train.torch.allclose(target[:3, :4], tail * (1 - ramp) + batch.target[:3, :4] * ramp,
+                                atol=1e-6)
+    assert train.torch.equal(target[:3, 4:], batch.target[:3, 4:])
+    assert train.torch.equal(target[3:], batch.target[3:])
+    _run(corpus_dir, tmp_path / "self", 3, "--self-seed", "0.5")   # the option trains
