@@ -13,9 +13,11 @@ Conventions, exactly:
   plain data; the bpy layer's `keyframes.probe_rig` measures them instead and hands over a
   RigRest of the mapped bones whose "rest" is their evaluated current pose and whose parents
   are the bones they really follow (see `compose_on_current`).
-- A bone's direction is its Y axis (head -> tail). Its WORLD direction is
-  normalize(M @ pose[b] Y) with M the 3x3 part of matrix_world, so any object rotation, uniform
-  or non-uniform scale, mirroring and translation is handled.
+- A bone's direction is its Y axis (head -> tail), unless that axis is more than 30 degrees
+  off its limb (the line from its head to the joint its limb ends at: `limb_ends`), as in FBX
+  imports whose joints' axes are not Blender's; such a bone is aimed along its limb (`aim`).
+  Its WORLD direction is normalize(M @ pose[b] aim) with M the 3x3 part of matrix_world, so
+  any object rotation, uniform or non-uniform scale, mirroring and translation is handled.
 - Targets are unit directions in WORLD space, shape (..., F, 9, 3), in `bone_map.SLOTS` order
   (= the TED bone order). Each mapped bone gets the minimal rotation (swing, no twist about its
   own axis) that turns its direction, as posed by its parent chain, onto the target; bones are
@@ -52,6 +54,10 @@ SLOTS = ("spine", "neck", "head", "clavicle.L", "upper_arm.L", "forearm.L",
          "clavicle.R", "upper_arm.R", "forearm.R")
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 SNAP_DEGREES = 30.0
+LIMB_DEGREES = 30.0   # a Y axis further than this off its limb is not the bone's direction
+# the slot whose bone's head ends each slot's limb (the head and forearms end at a child)
+NEXT_SLOT = {"spine": "neck", "neck": "head", "clavicle.L": "upper_arm.L",
+             "upper_arm.L": "forearm.L", "clavicle.R": "upper_arm.R", "upper_arm.R": "forearm.R"}
 
 
 # --- batched quaternion maths (w, x, y, z), any leading shape ---------------------------------
@@ -208,14 +214,17 @@ class RigRest:
     lengths: np.ndarray        # (N,) bone lengths (armature units)
     world: np.ndarray          # (4, 4) the armature object's matrix_world
     follow: np.ndarray | None = None   # (N,) share of the parent's rotation inherited (1)
+    aims: np.ndarray | None = None     # (N, 3) each bone's direction in its own space (Y)
 
     @classmethod
-    def build(cls, bones: Mapping[str, tuple], world=None) -> RigRest:
+    def build(cls, bones: Mapping[str, tuple], world=None, ends=None) -> RigRest:
         """bones: name -> (parent, 4x4 matrix_local[, length[, follow]]); world: 4x4 or None.
 
         Without a length, it is taken as 1 (directions do not depend on it). follow (default 1)
         is the share of its parent's rotation a bone inherits: 1 for plain parenting, 0.5 for a
-        bone held half-way by a constraint (Rigify's neck_follow), 0 for none.
+        bone held half-way by a constraint (Rigify's neck_follow), 0 for none. ends: bone ->
+        the armature-space point its limb ends at, for bones aimed along their limb instead
+        of their Y axis (`limb_ends`).
         """
         if not bones:
             raise S2AGInputError("the armature has no bones: add bones or pick another rig")
@@ -250,7 +259,8 @@ class RigRest:
                                  for n in order),
                    rest=np.stack([mats[n] for n in order]),
                    lengths=np.array([lengths[n] for n in order]),
-                   world=w, follow=np.array([follow[n] for n in order]))
+                   world=w, follow=np.array([follow[n] for n in order]),
+                   aims=_aims(order, mats, ends or {}))
 
     def parent_delta(self, i: int, delta: dict, ident: np.ndarray) -> np.ndarray:
         """The armature-space rotation bone i inherits from its parent's posed delta."""
@@ -273,8 +283,69 @@ class RigRest:
         return self.rest[self.index(name), :3, 3]
 
     def tail(self, name: str) -> np.ndarray:
+        """Rest tail: the head moved by the bone's length along its direction."""
         i = self.index(name)
-        return self.rest[i, :3, 3] + self.lengths[i] * self.rest[i, :3, 1]
+        return self.rest[i, :3, 3] + self.lengths[i] * self.aim(i)
+
+    def aim(self, i: int) -> np.ndarray:
+        """Bone i's rest direction in armature space: its Y axis, or its limb."""
+        return self.rest[i, :3, 1] if self.aims is None else self.rest[i, :3, :3] @ self.aims[i]
+
+
+def _aims(order, mats, ends) -> np.ndarray:
+    """(N, 3) unit directions in bone space: Y, or towards the bone's limb end."""
+    aims = np.tile([0.0, 1.0, 0.0], (len(order), 1))
+    for k, name in enumerate(order):
+        if name in ends:
+            d = np.asarray(ends[name], np.float64) - mats[name][:3, 3]
+            if not np.isfinite(d).all() or np.linalg.norm(d) < 1e-12:
+                raise S2AGInputError(f"bone '{name}': the end of its limb must be a point "
+                                     "away from its head")
+            aims[k] = mats[name][:3, :3].T @ (d / np.linalg.norm(d))
+    return aims
+
+
+def limb_ends(bones: Mapping[str, tuple], mapping: Mapping) -> dict[str, str]:
+    """Mapped bone -> the bone whose head ends its limb, for the bones whose Y axis is more
+    than LIMB_DEGREES off that limb.
+
+    bones: name -> (parent, head (3,), Y axis (3,)), armature space at rest. A limb ends at
+    the next slot's bone where that bone descends from this one (the upper arm at the
+    forearm), else at the child whose head lies furthest (the forearm at the hand, past its
+    twist bones; the head at its top). FBX imports whose joints' axes are not Blender's leave
+    every bone pointing along its joint's Y axis, not at its child: those bones are aimed
+    along their limbs. A bone within LIMB_DEGREES keeps its Y axis, as its author made it.
+    """
+    m = _mapped(mapping)
+    children = {}
+    for name, (parent, _, _) in bones.items():
+        children.setdefault(parent, []).append(name)
+
+    def descends(b, a):
+        while b is not None and b in bones:
+            b = bones[b][0]
+            if b == a:
+                return True
+        return False
+
+    out = {}
+    for slot, b in m.items():
+        if b not in bones:
+            continue
+        head, y = np.asarray(bones[b][1], np.float64), np.asarray(bones[b][2], np.float64)
+        offset = {c: np.asarray(bones[c][1], np.float64) - head for c in bones if c != b}
+        nxt = m.get(NEXT_SLOT.get(slot))
+        apart = [c for c in children.get(b, []) if np.linalg.norm(offset[c]) > 1e-9]
+        if nxt in bones and descends(nxt, b) and np.linalg.norm(offset[nxt]) > 1e-9:
+            end = nxt
+        elif apart:
+            end = max(apart, key=lambda c: np.linalg.norm(offset[c]))
+        else:
+            continue
+        d = offset[end] / np.linalg.norm(offset[end])
+        if np.dot(d, y) / max(np.linalg.norm(y), 1e-12) < np.cos(np.radians(LIMB_DEGREES)):
+            out[b] = end
+    return out
 
 
 def _parents_first(parent_of: dict) -> list[str]:
@@ -482,13 +553,24 @@ def retarget(rig: RigRest, mapping: Mapping, targets_world: np.ndarray,
         current = qmul(parent, qmul(qmul(qr, local), qconj(qr)))
         if i in target_of:
             shape = target_of[i].shape
-            c = np.broadcast_to(qrotate(current, rig.rest[i, :3, 1]), shape)
-            x_axis = np.broadcast_to(qrotate(current, rig.rest[i, :3, 0]), shape)
+            aim = rig.aim(i)
+            c = np.broadcast_to(qrotate(current, aim), shape)
+            x_axis = np.broadcast_to(qrotate(current, _perpendicular(aim, rig.rest[i, :3, 0])),
+                                     shape)
             current = qmul(swing_between(c, target_of[i], x_axis), current)
             local_new = qmul(qconj(qr), qmul(qmul(qconj(parent), current), qr))
             out[rig.names[i]] = make_continuous(qnormalize(local_new), base.get(i))
         delta[i] = current
     return {n: q.astype(np.float32) for n, q in out.items()}
+
+
+def _perpendicular(v: np.ndarray, hint: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to unit v, near `hint` (the bone's X axis)."""
+    for h in (hint, np.array([1.0, 0, 0]), np.array([0, 0, 1.0])):
+        p = h - np.dot(h, v) * v
+        if np.linalg.norm(p) > 1e-6:
+            return p / np.linalg.norm(p)
+    raise AssertionError("unreachable: a unit vector cannot be parallel to two axes")
 
 
 def retarget_ted(rig: RigRest, mapping: Mapping, dir_vec_ted: np.ndarray,
@@ -522,7 +604,7 @@ def compose_on_current(current: Mapping, turns: Mapping) -> dict[str, np.ndarray
 
 def world_directions(rig: RigRest, local_quats: Mapping | None = None,
                      bones=None) -> dict[str, np.ndarray]:
-    """Forward kinematics: bone -> unit WORLD direction (..., 3) of its Y axis.
+    """Forward kinematics: bone -> unit WORLD direction (..., 3) of its aim (Y, or its limb).
 
     local_quats: bone -> (4,) or (..., 4) pose quaternions (missing bones: identity). bones:
     which bones to return (default all); only they and their ancestors are evaluated.
@@ -541,7 +623,7 @@ def world_directions(rig: RigRest, local_quats: Mapping | None = None,
         local = base.get(i, ident)
         delta[i] = qmul(rig.parent_delta(i, delta, ident), qmul(qmul(qr, local), qconj(qr)))
     for i in wanted:
-        d = qrotate(delta[i], rig.rest[i, :3, 1]) @ m3.T
+        d = qrotate(delta[i], rig.aim(i)) @ m3.T
         out[rig.names[i]] = np.broadcast_to(d / norm(d),
                                             lead + (3,)).copy()
     return out

@@ -71,12 +71,24 @@ def check_armature(obj) -> None:
                              "Library Override > Make) and animate the override")
 
 
-def rig_rest_from_object(obj) -> retarget.RigRest:
-    """The armature's rest pose and world matrix as plain data for `model_runtime.retarget`."""
+def rig_rest_from_object(obj, mapping=None) -> retarget.RigRest:
+    """The armature's rest pose and world matrix as plain data for `model_runtime.retarget`;
+    with a mapping, its bones whose Y axis is off their limb are aimed along it."""
     check_armature(obj)
     bones = {b.name: (b.parent.name if b.parent else None, np.array(b.matrix_local, np.float64),
                       b.length) for b in obj.data.bones}
-    return retarget.RigRest.build(bones, np.array(obj.matrix_world, np.float64))
+    ends = {b: np.array(obj.data.bones[e].head_local, np.float64)
+            for b, e in limb_ends(obj, mapping).items()}
+    return retarget.RigRest.build(bones, np.array(obj.matrix_world, np.float64), ends)
+
+
+def limb_ends(obj, mapping) -> dict[str, str]:
+    """Mapped bone -> the bone at the end of its limb, where its Y axis is not along it."""
+    if not mapping:
+        return {}
+    rest = {b.name: (b.parent.name if b.parent else None, np.array(b.head_local, np.float64),
+                     np.array(b.matrix_local, np.float64)[:3, 1]) for b in obj.data.bones}
+    return retarget.limb_ends(rest, mapping)
 
 
 def current_pose_quats(obj, bone_names=None) -> dict[str, np.ndarray]:
@@ -152,13 +164,15 @@ def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
             _restore_pose_values(obj.pose.bones[b], values)
         bpy.context.view_layer.update()
     parents = _followed_parents(bones, weights)
+    ends = {b: np.array(obj.pose.bones[e].head, np.float64)
+            for b, e in limb_ends(obj, mapping).items()}
     rest = {}
     for b in bones:
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = rot0[b], before[b][:3, 3]
         parent, w = parents[b]
         rest[b] = (parent, m, obj.data.bones[b].length, w)
-    return retarget.RigRest.build(rest, np.array(obj.matrix_world, np.float64)), current
+    return retarget.RigRest.build(rest, np.array(obj.matrix_world, np.float64), ends), current
 
 
 def _followed_parents(bones, weights) -> dict[str, tuple[str | None, float]]:
@@ -193,7 +207,7 @@ def retarget_object(obj, mapping, dir_vec_ted, scene_rate: float | None = None,
     """
     probed, current = probe_rig(obj, mapping)
     if frame is None:
-        frame = retarget.character_frame(rig_rest_from_object(obj), mapping)
+        frame = retarget.character_frame(rig_rest_from_object(obj, mapping), mapping)
     turns = retarget.retarget_ted(probed, mapping, dir_vec_ted, None, frame, src_fps,
                                   scene_rate)
     return retarget.compose_on_current(current, turns)
@@ -203,7 +217,7 @@ def seed_for_object(obj, mapping, mean_dir_vec=None, frame=None) -> np.ndarray:
     """The rig's current (evaluated) pose as the model's (27,) TED seed; unmapped: the mean."""
     probed, _ = probe_rig(obj, mapping)
     if frame is None:
-        frame = retarget.character_frame(rig_rest_from_object(obj), mapping)
+        frame = retarget.character_frame(rig_rest_from_object(obj, mapping), mapping)
     args = () if mean_dir_vec is None else (mean_dir_vec,)
     return retarget.seed_pose_directions(probed, mapping, {}, *args, frame=frame)
 

@@ -119,7 +119,7 @@ def prepare(context, saving: bool = False) -> Job:
     track = subtitles.check_against_audio(track, speech.duration_s)
     at_strip = settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'
     frame_start = speech.start_frame if at_strip else scene.frame_current
-    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj), mapping)
+    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
     # the seed and the keys both come from the rig as Blender shows it at the start frame.
     probed, base = _probe_at(scene, obj, mapping, int(frame_start))

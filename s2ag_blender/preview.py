@@ -113,7 +113,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     """Set the scene up to render the preview: copies of the rig for extra takes, a camera
     framing them all, Workbench and video settings. Returns the camera object."""
     first, last = frame_range
-    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj), mapping)
+    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj, mapping), mapping)
     left, back, up = (Vector(frame[:, i]) for i in range(3))
     if not _deformed_meshes(obj):
         _stick_figure(obj, scene.collection)

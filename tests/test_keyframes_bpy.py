@@ -76,7 +76,11 @@ def helper_result(tmp_path_factory):
     return result
 
 
-RIGS = ("rigify", "mixamo", "ue", "rigify_generated")
+RIGS = ("rigify", "mixamo", "ue", "rigify_generated", "mixamo_fbx", "ue_parented",
+        "rigify_mirrored", "mixamo_stretched")
+# Mixamo's FBX as the importer leaves it (bones' Y axes off their limbs), a rig under a turned
+# and scaled parent, a mirrored one and a non-uniformly scaled one: checked at one rate.
+ALL_RATES = {"rigify", "mixamo", "ue"}
 
 
 @pytest.mark.parametrize("rig", RIGS)
@@ -85,7 +89,8 @@ def test_every_mapped_bone_follows_the_motion_on_every_frame(helper_result, rig)
     assert r[f"{rig}_mapping_ok"], "bone detection on the built rig"
     assert r[f"{rig}_facing_error_deg"] < 1e-3
     errors = r[f"{rig}_errors_deg"]
-    rates = ("24",) if rig == "rigify_generated" else ("24", "23.976", "60")
+    rates = ("24", "23.976", "60") if rig in ALL_RATES else ("24",)
+    assert r[f"{rig}_rates"] == list(rates)
     expected = {f"{m}@{rate}/{path}" for m in ("generated", "swinging")
                 for rate in rates for path in ("quat15", "scene")}
     if rig == "rigify_generated":

@@ -411,3 +411,46 @@ def test_follow_weights_of_a_turned_and_an_unturnable_bone():
         warnings.simplefilter("error")            # no "invalid value encountered in divide"
         w = rt.follow_weights(np.eye(3), np.stack([np.eye(3), turn(0.2)]))
     assert np.array_equal(w, [0.0, 0.0])
+
+
+def _joint_x_along_bone(rig):
+    """The same rig with every bone's frame turned 90 degrees about its Z axis, so its X axis
+    runs along the bone and its Y axis is off it (FBX joints whose axes are not Blender's)."""
+    bones = {}
+    for i, name in enumerate(rig.names):
+        m = rig.rest[i].copy()
+        m[:3, 0], m[:3, 1] = rig.rest[i, :3, 1], -rig.rest[i, :3, 0]
+        parent = rig.names[rig.parents[i]] if rig.parents[i] >= 0 else None
+        bones[name] = (parent, m, rig.lengths[i])
+    return bones
+
+
+def test_bones_whose_y_axis_is_off_their_limb_are_aimed_along_it():
+    plain = humanoid("A", *OBJECTS["mixamo fbx"])
+    heads = {n: (parent, m[:3, 3], m[:3, 1]) for n, (parent, m, _) in
+             _joint_x_along_bone(plain).items()}
+    ends = rt.limb_ends(heads, MAPPING)
+    assert ends["chest"] == "neck" and ends["neck"] == "head"       # the next slot's bone
+    assert ends["forearm.L"] == "hand.L"                            # past the twist bone
+    assert ends["upper_arm.R"] == "forearm.R" and ends["clavicle.L"] == "upper_arm.L"
+    assert "head" not in ends                                        # no child: its Y axis
+    # A conventional rig, whose bones point along their limbs, keeps every Y axis.
+    conventional = {n: (plain.names[plain.parents[i]] if plain.parents[i] >= 0 else None,
+                        plain.rest[i, :3, 3], plain.rest[i, :3, 1])
+                    for i, n in enumerate(plain.names)}
+    assert rt.limb_ends(conventional, MAPPING) == {}
+    bones = _joint_x_along_bone(plain)
+    rig = rt.RigRest.build(bones, plain.world, {b: bones[e][1][:3, 3] for b, e in ends.items()})
+    ted = ted_motion(30, seed=2)
+    quats = rt.retarget_ted(rig, MAPPING, ted)
+    targets = rt.ted_to_world(ted, rt.character_frame(rig, MAPPING))
+    for f in (0, 13, 29):
+        pose = pose_matrices(rig, quats, f)
+        for slot, b in MAPPING.items():
+            if b in ends:   # what the mesh shows: the line from the head to the limb's end
+                d = rig.world[:3, :3] @ (pose[ends[b]][:3, 3] - pose[b][:3, 3])
+            else:
+                d = world_dir(rig, pose, b)
+            assert angle(d, targets[f, SLOTS.index(slot)]) < 1e-6, (slot, f)
+    seed = rt.seed_pose_directions(rig, MAPPING, {n: q[13] for n, q in quats.items()})
+    np.testing.assert_allclose(seed, ted[13].reshape(-1), atol=1e-5)
