@@ -27,11 +27,12 @@ from pathlib import Path
 
 import bpy
 
-from ..model_runtime import batch, bvh
+from ..model_runtime import batch, bvh, take_keys
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
+from ..model_runtime.take_keys import MAX_BLEND_S
 from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
@@ -101,8 +102,18 @@ def build_parser() -> argparse.ArgumentParser:
     sty.add_argument("--expressiveness", type=float, default=1.0,
                      help="scales motion around the mean pose (default 1)")
     sty.add_argument("--mirror", action="store_true", help="swap left and right")
-    sty.add_argument("--seed-bvh", type=Path, help="take the starting pose from this BVH "
-                     "(default: the rig's pose at the start frame)")
+    sty.add_argument("--start-from", choices=("current", "neutral"), default="current",
+                     help="current: the take starts in the rig's pose at the start frame and "
+                     "eases into talking over --blend-in; neutral: it starts in the model's "
+                     "own talking pose (default current)")
+    sty.add_argument("--blend-in", type=float, default=0.5,
+                     help="seconds to ease from the current pose into talking (default 0.5)")
+    sty.add_argument("--return-to-start", action="store_true",
+                     help="ease back to the starting pose at the end of the speech")
+    sty.add_argument("--blend-out", type=float, default=0.5,
+                     help="seconds to ease back with --return-to-start (default 0.5)")
+    sty.add_argument("--seed-bvh", type=Path, help="condition the model on a pose from this "
+                     "BVH (default: the model's own talking pose)")
     sty.add_argument("--seed-bvh-frame", type=int, help="its frame (default 0)")
     mdl = ap.add_argument_group("model")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
@@ -192,6 +203,9 @@ def check_options(args) -> Options:
         raise UsageError(f"--side-by-side must be 1-{args.samples} (at most --samples)")
     if not all(math.isfinite(v) and v >= 0 for v in (args.variation, args.expressiveness)):
         raise UsageError("--variation and --expressiveness must be finite numbers, 0 or more")
+    for flag, v in (("--blend-in", args.blend_in), ("--blend-out", args.blend_out)):
+        if not (math.isfinite(v) and 0 <= v <= MAX_BLEND_S):
+            raise UsageError(f"{flag} must be 0 to {MAX_BLEND_S:g} seconds; got {v}")
     if args.rig is not None and args.blend is None:
         raise UsageError("--rig names an armature in --blend; give the .blend too")
     for flag, value in (("--seed", args.seed), ("--seed-bvh-frame", args.seed_bvh_frame)):
@@ -300,6 +314,8 @@ def _configure(scene, obj, pair, opts: Options, strip) -> None:
     s.text_source, s.text_file = 'FILE', str(Path(pair.text).resolve())
     s.n_samples, s.seed = a.samples, a.seed
     s.variation, s.expressiveness, s.mirror = a.variation, a.expressiveness, a.mirror
+    s.start_from, s.blend_in = a.start_from.upper(), a.blend_in
+    s.return_to_start, s.blend_out = a.return_to_start, a.blend_out
     s.weights_path = str(a.weights.resolve()) if a.weights else ""
     s.engine = a.engine
     s.seed_bvh = str(a.seed_bvh.resolve()) if a.seed_bvh else ""
@@ -393,7 +409,9 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     partials = {k: batch.partial_path(p, folder) for k, p in finals.items()}
     try:
         if "bvh" in partials:
-            directions = pipeline.shaped_motion(job, motion)[a.sample]
+            directions = take_keys.shaped_directions(motion.trimmed(), job.bundle.mean_dir_vec,
+                                                     job.shaping.expressiveness,
+                                                     job.shaping.mirror)[a.sample]
             bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
                 directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
         if "rig_bvh" in partials:

@@ -95,6 +95,13 @@ class S2AG_PT_main(bpy.types.Panel):
         box.prop(settings, "variation")
         box.prop(settings, "expressiveness")
         box.prop(settings, "mirror")
+        box.prop(settings, "start_from")
+        if settings.start_from == 'CURRENT':
+            box.prop(settings, "blend_in")
+        row = box.row(align=True)
+        row.prop(settings, "return_to_start")
+        if settings.return_to_start:
+            row.prop(settings, "blend_out", text="")
         row = box.row(align=True)
         row.prop(settings, "seed_bvh")
         if settings.seed_bvh:

@@ -3,7 +3,8 @@
 
     prepare(context)        main thread: read and check every input -> Job (nothing changes)
     run(job, ...)           any thread, no bpy: speech + text -> Motion
-    solved_takes(job, m)    any thread, no bpy: Motion -> each take's keys (run_and_solve: both)
+    solved_takes(job, m)    any thread, no bpy: Motion -> each take's keys (take_keys;
+                            run_and_solve: both)
     write(context, job, m)  main thread: K takes as actions; on failure the file is restored
 """
 
@@ -14,17 +15,13 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, skeleton,
-                             subtitles)
+from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, subtitles,
+                             take_keys)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
 from ..model_runtime.generate import Request, generate
-from ..model_runtime.synthesis import FPS as MODEL_FPS
 from ..model_runtime.synthesis import Motion, Style
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
-
-
-RETARGET_FRAMES = 20_000   # scene frames of all takes solved in one vectorised pass
 
 
 @dataclass
@@ -41,8 +38,7 @@ class Job:
     frame_start: int
     fps: tuple                     # (scene fps, fps_base)
     take_names: list
-    expressiveness: float
-    mirror: bool
+    shaping: take_keys.Shaping     # expressiveness, mirror, easing from and to the start pose
     nla: bool
     chosen_sample: int
     warnings: list = field(default_factory=list)
@@ -121,14 +117,18 @@ def prepare(context, saving: bool = False) -> Job:
     frame_start = speech.start_frame if at_strip else scene.frame_current
     frame = retarget.character_frame(keyframes.rig_rest_from_object(obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
-    # the seed and the keys both come from the rig as Blender shows it at the start frame.
+    # the keys are turns from the rig as Blender shows it at the start frame. The model starts
+    # in its own talking pose (a rig's T-pose as its seed takes seconds to wear off); the
+    # take eases from the rig's pose into it instead.
     probed, base = _probe_at(scene, obj, mapping, int(frame_start))
+    seed = None
     if settings.seed_bvh:
         seed = bvh.seed_pose_from_bvh(bpy.path.abspath(settings.seed_bvh),
                                       int(settings.seed_bvh_frame), bundle.mean_dir_vec)
-    else:
-        seed = retarget.seed_pose_directions(probed, mapping, {}, bundle.mean_dir_vec,
-                                             frame=frame)
+    shaping = take_keys.Shaping(
+        expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
+        blend_in_s=float(settings.blend_in) if settings.start_from == 'CURRENT' else 0.0,
+        blend_out_s=float(settings.blend_out) if settings.return_to_start else None)
     style, style_name = _style(settings, bundle)
     k = int(settings.n_samples)
     rate = audio_source.scene_fps(scene)
@@ -143,8 +143,7 @@ def prepare(context, saving: bool = False) -> Job:
                base_quats=base, frame_start=int(frame_start),
                fps=(scene.render.fps, scene.render.fps_base),
                take_names=[take_name(speech.name, style_name, i) for i in range(k)],
-               expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
-               nla=bool(settings.push_to_nla),
+               shaping=shaping, nla=bool(settings.push_to_nla),
                chosen_sample=min(int(settings.style_sample), k - 1),
                warnings=warnings, detected_mapping=detected)
 
@@ -154,17 +153,6 @@ def run(job: Job, progress=None, cancelled=None) -> Motion | None:
     engine = weights_cache.engine_for(job.bundle_key, job.bundle, job.engine_choice)
     return generate(job.bundle, job.request, engine=engine, progress=progress,
                     cancelled=cancelled)
-
-
-def shaped_motion(job: Job, motion: Motion) -> np.ndarray:
-    """(K, F, 9, 3) unit TED directions: Expressiveness, then Mirror, applied."""
-    mean = np.asarray(job.bundle.mean_dir_vec, np.float64).reshape(9, 3)
-    d = motion.trimmed().astype(np.float64).reshape(motion.dir_vec.shape[0], -1, 9, 3)
-    # Scale the offsets from the mean pose, then renormalise: 0 is the mean pose held still.
-    d = mean + job.expressiveness * (d - mean)
-    if job.mirror:
-        d = skeleton.mirror_dir_vec(d)
-    return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-8)
 
 
 class _Snapshot:
@@ -207,25 +195,12 @@ class _Snapshot:
 
 
 def solved_takes(job: Job, motion: Motion):
-    """(take name, {bone: (N, 4) float32 keys at the scene rate}) for each take; bpy-free.
-
-    Takes are solved in groups: one vectorised pass for short speech, bounded working memory
-    for long speech. Solved at the scene's own frames: interpolating child-bone quaternions
-    between 15 fps keys drifts from the generated directions on fast swings; directions
-    resample cleanly.
-    """
-    directions = shaped_motion(job, motion)
+    """(take name, {bone: (N, 4) float32 keys at the scene rate}) for each take; bpy-free."""
     rate = job.fps[0] / job.fps[1]
-    scene_frames = len(directions[0]) * rate / MODEL_FPS
-    group = max(1, int(RETARGET_FRAMES // max(scene_frames, 1.0)))
-    for first in range(0, len(job.take_names), group):
-        part = directions[first:first + group]
-        turns = retarget.retarget_ted(job.probed, job.mapping,
-                                      part.reshape(part.shape[:2] + (27,)), None,
-                                      job.frame, MODEL_FPS, rate)
-        quats = retarget.compose_on_current(job.base_quats, turns)
-        for i, name in enumerate(job.take_names[first:first + group]):
-            yield name, {bone: q[i] for bone, q in quats.items()}
+    for i, keys in take_keys.solve_takes(job.probed, job.mapping, job.frame, job.base_quats,
+                                         motion.trimmed(), job.bundle.mean_dir_vec,
+                                         job.shaping, rate):
+        yield job.take_names[i], keys
 
 
 def run_and_solve(job: Job, progress=None, cancelled=None):

@@ -12,6 +12,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
+from ..model_runtime.take_keys import MAX_BLEND_S
 from . import takes, weights_cache
 
 MAX_SAMPLES = 32
@@ -110,9 +111,22 @@ class S2AG_Settings(bpy.types.PropertyGroup):
                                   "(1: as generated)")
     mirror: BoolProperty(name="Mirror", default=False,
                          description="Swap the character's left and right")
+    start_from: EnumProperty(
+        name="Start From", default='CURRENT',
+        items=(('CURRENT', "Current Pose", "The take starts in the rig's pose at the start "
+                "frame and eases into talking over Blend In"),
+               ('NEUTRAL', "Talking Pose", "The take starts in the model's own talking pose")),
+        description="Where the take starts")
+    blend_in: FloatProperty(name="Blend In (s)", default=0.5, min=0.0, max=MAX_BLEND_S,
+                            description="Seconds to ease from the current pose into talking")
+    return_to_start: BoolProperty(name="Return to Start Pose", default=False,
+                                  description="Ease back to the starting pose at the end of "
+                                  "the speech")
+    blend_out: FloatProperty(name="Blend Out (s)", default=0.5, min=0.0, max=MAX_BLEND_S,
+                              description="Seconds to ease back to the starting pose")
     seed_bvh: StringProperty(name="Seed BVH", subtype='FILE_PATH',
-                             description="Start from a pose in this BVH file (empty: the "
-                             "rig's own pose at the start frame)")
+                             description="Condition the model on a pose in this BVH file "
+                             "(empty: the model's own talking pose)")
     seed_bvh_frame: IntProperty(name="Frame", default=0, min=0,
                                 description="The BVH frame (from 0) whose pose starts the motion")
 

@@ -10,6 +10,7 @@ Expressiveness; then the worker thread the modal path uses; then bad inputs. Pri
 RESULT: JSON line; the tests assert on it.
 """
 
+import dataclasses
 import importlib
 import json
 import math
@@ -90,14 +91,16 @@ def _max_angle_deg(a, b):
     return float(np.degrees(np.arccos(cos)).max())
 
 
-def _direction_error(bpy, scene, obj, mapping, start, expected_dirs):
-    """Largest angle over sampled scene frames that fall exactly on a 15 fps source frame."""
+def _direction_error(bpy, scene, obj, mapping, start, expected_dirs, after_s=0.5):
+    """Largest angle over sampled scene frames that fall exactly on a 15 fps source frame,
+    once the take has eased in from the rig's pose (the default Blend In, 0.5 s)."""
     fps = scene.render.fps / scene.render.fps_base
     slots = list(mapping)
     worst, checked = 0.0, 0
     step = round(fps / math.gcd(int(fps), 15))  # scene frames per common tick (8 at 24 fps)
     src_step = round(step * 15 / fps)
-    for j in range(0, expected_dirs.shape[0] // src_step, 3):
+    first = math.ceil(after_s * 15 / src_step)
+    for j in range(first, expected_dirs.shape[0] // src_step, 3):
         scene.frame_set(start + j * step)
         got = _bone_dirs(obj, [mapping[s] for s in slots])
         want = expected_dirs[j * src_step][[SLOTS.index(s) for s in slots]]
@@ -466,11 +469,14 @@ def failed_write_restores(bpy, pipeline, r, obj_name):
     settings.n_samples, settings.push_to_nla = 8, False
 
 
-def seed_pose_check(bpy, pipeline, skeleton, r, obj_name):
-    """The seed is the rig's pose at the start frame (the strip's, 10), not at the playhead
-    (77, posed differently); the playhead is put back."""
+def start_pose_check(bpy, pipeline, r, obj_name):
+    """A take starts in the rig's pose at the start frame (the strip's, 10; not the playhead's,
+    77, posed differently), eases into the motion over Blend In and, asked to, back to that
+    pose at the end; from the model's talking pose it starts as generated. The model itself
+    starts in its own talking pose (no seed from the rig), and the playhead is put back."""
     from mathutils import Quaternion
     scene = bpy.context.scene
+    settings = scene.s2ag
     obj = bpy.data.objects[obj_name]
     obj.animation_data_clear()
     pb = obj.pose.bones["upper_arm.L"]
@@ -478,15 +484,37 @@ def seed_pose_check(bpy, pipeline, skeleton, r, obj_name):
     for frame, degrees in ((10, 60), (77, -30)):
         pb.rotation_quaternion = Quaternion((1, 0, 0), math.radians(degrees))
         pb.keyframe_insert("rotation_quaternion", frame=frame)
+    at_start = np.array(Quaternion((1, 0, 0), math.radians(60)))
     scene.frame_set(77)
+    rate = scene.render.fps / scene.render.fps_base
+
+    settings.start_from, settings.blend_in = 'CURRENT', 0.5
+    settings.return_to_start, settings.blend_out = True, 0.5
     job = pipeline.prepare(bpy.context)
     r["frame_after_prepare"] = scene.frame_current
-    seed = np.asarray(job.request.seed_pose, np.float64).reshape(9, 3)
-    want = _expected_world(obj, seed, skeleton)[0][SLOTS.index("upper_arm.L")]
-    scene.frame_set(10)
-    r["seed_error_deg"] = _max_angle_deg(_bone_dirs(obj, ["upper_arm.L"])[0], want)
-    scene.frame_set(77)
-    r["seed_vs_playhead_deg"] = _max_angle_deg(_bone_dirs(obj, ["upper_arm.L"])[0], want)
+    r["seed_pose"] = job.request.seed_pose
+    r["shaping"] = [job.shaping.blend_in_s, job.shaping.blend_out_s]
+    motion = pipeline.run(job)
+
+    def first_take(shaping):
+        solved = pipeline.solved_takes(dataclasses.replace(job, shaping=shaping), motion)
+        return next(iter(solved))[1]["upper_arm.L"]
+
+    eased = first_take(job.shaping)
+    plain = first_take(dataclasses.replace(job.shaping, blend_in_s=0.0, blend_out_s=None))
+
+    def degrees_apart(q, p):   # atan2 keeps its precision near 0 (arccos of a dot does not)
+        q, p = np.asarray(q, np.float64), np.asarray(p, np.float64) * np.sign(np.dot(q, p))
+        return float(np.degrees(4 * np.arctan2(np.linalg.norm(q - p), np.linalg.norm(q + p))))
+
+    settle = int(round(0.5 * rate))
+    r["start_pose_deg"] = [degrees_apart(eased[0], at_start), degrees_apart(eased[-1], at_start)]
+    r["after_blend_in_deg"] = max(degrees_apart(eased[f], plain[f])
+                                  for f in range(settle, len(plain) - settle))
+    r["neutral_first_vs_start_deg"] = degrees_apart(plain[0], at_start)
+    settings.start_from = 'NEUTRAL'
+    r["neutral_shaping"] = [pipeline.prepare(bpy.context).shaping.blend_in_s]
+    settings.start_from, settings.return_to_start = 'CURRENT', False
     obj.animation_data_clear()
     pb.rotation_quaternion = (1, 0, 0, 0)
 
@@ -637,7 +665,7 @@ def main(zip_path, weights, wav, work):
     modal_path(bpy, r)
     other_sources(bpy, r, wav, work)
     failed_write_restores(bpy, pipeline, r, obj_name)
-    seed_pose_check(bpy, pipeline, skeleton, r, obj_name)
+    start_pose_check(bpy, pipeline, r, obj_name)
     vrm_detect(bpy, r)
     bad_inputs(bpy, r, obj_name, weights, work)
     mapping_presets(bpy, r, work)

@@ -202,10 +202,15 @@ def test_a_failure_while_writing_takes_puts_everything_back(run):
     assert len(r["nla_tracks_added"]) == 4  # Push to NLA: one track per take
 
 
-def test_the_seed_pose_is_the_rig_pose_at_the_start_frame(run):
+def test_a_take_eases_from_and_back_to_the_pose_at_the_start_frame(run):
     r, _ = run
-    assert r["seed_error_deg"] < 0.5
-    assert r["seed_vs_playhead_deg"] > 80  # the playhead's pose was not used
+    assert r["seed_pose"] is None          # the model starts in its own talking pose
+    # The take starts (and, asked to, ends) in the pose at the strip's frame, not the
+    # playhead's (90 degrees apart), and after Blend In follows the motion exactly.
+    assert max(r["start_pose_deg"]) < 0.01, r["start_pose_deg"]
+    assert r["after_blend_in_deg"] < 1e-3, r["after_blend_in_deg"]
+    assert r["neutral_first_vs_start_deg"] > 5      # from the talking pose: no ease
+    assert r["shaping"] == [0.5, 0.5] and r["neutral_shaping"] == [0.0]
     assert r["frame_after_prepare"] == 77
 
 

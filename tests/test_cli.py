@@ -141,8 +141,9 @@ def test_ten_joint_bvh_reads_back_through_blenders_importer(single, read_back):
     imported = np.array(read_back["ten_joints"])
     assert imported.shape == expected.shape
     assert np.abs(imported - expected).max() < 1e-4
-    # The same motion as the keyed rig: bone directions at the shared instants (2 scene
-    # frames per BVH frame at 30 fps); the mannequin stands in Blender's own convention.
+    # The same motion as the keyed rig once it has eased in from the rig's pose (0.5 s, 8
+    # BVH frames): bone directions at the shared instants (2 scene frames per BVH frame at
+    # 30 fps); the mannequin stands in Blender's own convention.
     rig = np.array(read_back["rig_dirs"])[::2]
     n = min(len(rig), len(imported))
     d = np.stack([imported[:n, b] - imported[:n, a] for a, b in skeleton.BONES], 1)
@@ -150,7 +151,7 @@ def test_ten_joint_bvh_reads_back_through_blenders_importer(single, read_back):
     order = [read_back["slots"].index(s) for s in
              ("spine", "neck", "head", "clavicle.L", "upper_arm.L", "forearm.L",
               "clavicle.R", "upper_arm.R", "forearm.R")]
-    cos = np.clip(np.sum(d * rig[:n][:, order], -1), -1, 1)
+    cos = np.clip(np.sum(d[8:] * rig[8:n][:, order], -1), -1, 1)
     assert np.degrees(np.arccos(cos)).max() < 2.0
 
 
@@ -337,7 +338,10 @@ def test_a_users_rig_without_a_mesh_is_keyed_and_previewed(env, data_dir, tmp_pa
     background = np.median(frames[0])
     figure = np.abs(frames - background) > 8
     share = figure.mean(axis=(1, 2))
-    assert 0.02 < share.min() and share.max() < 0.6, share   # framed: visible, not cropped
+    # Framed: visible and not cropped, also in the rig's T-pose it eases out of (0.5 s: 12
+    # frames, whose thin bone sticks seen end-on cover less of the frame).
+    assert 0.02 < share[12:].min() and share.max() < 0.6, share
+    assert share.min() > 0.002 and not figure[:, :, [0, -1]].any(), share
     assert np.abs(np.diff(frames, axis=0)).mean(axis=(1, 2)).max() > 0.5   # and moving
 
 
