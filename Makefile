@@ -1,7 +1,9 @@
 # S2AG for Blender: set up, test, demo and package.
 #
 #   make demo       the bundled speech -> the demo mannequin keyed: out/s2ag_demo.{blend,bvh,rig.bvh,mp4}
-#   make test       ruff, then the test suite (sets up .venv and system packages first)
+#   make test       ruff, then the test suite (sets up .venv, the other Blenders and system
+#                   packages first)
+#   make blenders   Blender 4.2 LTS, 4.5 LTS and 5.2 LTS as bpy modules, for their tests
 #   make lint       ruff only
 #   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
 #   make figures    the gesture figures of the bundled model and the rule baseline
@@ -38,7 +40,13 @@ BLENDER_TAGS = $(call BPY_FILE,scripts/modules/_bpy_internal/extensions/tags.py)
 VENV_NP2 ?= .venv-numpy2
 NP2_STAMP := $(VENV_NP2)/.s2ag-numpy2
 
-.PHONY: venv sysdeps test lint demo bench figures extension clean distclean
+# The Blender releases animators run besides 5.0 (the main venv): the bpy module of each in its
+# own environment, with the numpy that release ships (tests/test_blender_versions.py).
+PYTHON313 ?= $(firstword $(wildcard $(shell pyenv root 2>/dev/null)/versions/3.13*/bin/python3.13) \
+	$(shell command -v python3.13))
+BLENDERS := .venv-bpy42 .venv-bpy45 .venv-bpy52
+
+.PHONY: venv sysdeps blenders test lint demo bench figures extension clean distclean
 
 venv: $(VENV_STAMP) $(NP2_STAMP)
 
@@ -53,6 +61,24 @@ $(VENV_STAMP):
 		$(PYTHON311) -m venv "$(VENV)"; \
 	fi
 	$(VENV)/bin/python -m pip install $(PIP_PACKAGES)
+	@touch "$@"
+
+blenders: $(addsuffix /.s2ag-bpy,$(BLENDERS))
+
+.venv-bpy42/.s2ag-bpy:
+	$(PYTHON311) -m venv .venv-bpy42
+	.venv-bpy42/bin/python -m pip install bpy==4.2.23 numpy==1.26.4
+	@touch "$@"
+
+.venv-bpy45/.s2ag-bpy:
+	$(PYTHON311) -m venv .venv-bpy45
+	.venv-bpy45/bin/python -m pip install bpy==4.5.17 numpy==1.26.4
+	@touch "$@"
+
+.venv-bpy52/.s2ag-bpy:
+	@if [ -z "$(PYTHON313)" ]; then echo "blenders: bpy 5.2 needs Python 3.13 (pyenv or PATH)"; exit 1; fi
+	$(PYTHON313) -m venv .venv-bpy52
+	.venv-bpy52/bin/python -m pip install bpy==5.2.3
 	@touch "$@"
 
 sysdeps:
@@ -75,9 +101,9 @@ sysdeps:
 lint: venv
 	$(PY) -m ruff check .
 
-test: venv sysdeps
+test: venv blenders sysdeps
 	$(PY) -m ruff check .
-	$(PY) -m pytest tests -q
+	S2AG_REQUIRE_BLENDERS=1 $(PY) -m pytest tests -q
 
 # The whole main job headless: bundled speech + transcript -> mannequin -> .blend, BVH, MP4.
 # It replaces its own files in out/ (--overwrite), nothing else.
@@ -103,4 +129,4 @@ clean:
 	find . -path "./$(VENV)" -prune -o -type d -name __pycache__ -prune -exec rm -rf {} +
 
 distclean: clean
-	rm -rf "$(VENV)" "$(VENV_NP2)"
+	rm -rf "$(VENV)" "$(VENV_NP2)" $(BLENDERS)

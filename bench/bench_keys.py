@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Keyframe benchmark: 60 s of motion x 8 style samples onto a Rigify-style rig in bpy.
 
-Times the retargeting (`keyframes.retarget_object`: probing the evaluated rig, then directions
+Times the retargeting (`rig.probe` reading the evaluated rig, then directions
 -> quaternions solved at the scene rate, all takes in one batch) and the keyframe
 writing, bulk `write_take` against per-key `keyframe_insert` on the same keys, and prints a
 table. The motion is synthetic (8 phase-shifted arm-swing takes): this measures the Blender
@@ -48,6 +48,35 @@ def motions(seconds: float, samples: int) -> np.ndarray:
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+def keyframe_insert_baseline(obj, action_name: str, bone_quats, frame_start: float):
+    """The same keys as write_take (already at the scene rate), one `keyframe_insert` per key.
+
+    Assigns the new action while inserting, then puts the rig's action and pose back.
+    """
+    n = len(next(iter(bone_quats.values())))
+    ad = obj.animation_data or obj.animation_data_create()
+    before = (ad.action, getattr(ad, "action_slot", None))
+    pose = {b: tuple(obj.pose.bones[b].rotation_quaternion) for b in bone_quats}
+    action = bpy.data.actions.new(str(action_name))
+    ad.action = action
+    try:
+        bones = [(obj.pose.bones[b], q) for b, q in bone_quats.items()]
+        for k in range(n):
+            for pb, q in bones:
+                pb.rotation_quaternion = q[k]
+                for i in range(4):
+                    pb.keyframe_insert("rotation_quaternion", index=i,
+                                       frame=float(frame_start) + k, group=pb.name)
+    finally:
+        ad.action = before[0]
+        if before[0] is not None and before[1] is not None:
+            ad.action_slot = before[1]
+        for b, q in pose.items():
+            obj.pose.bones[b].rotation_quaternion = q
+    action.use_fake_user = True
+    return action
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -57,8 +86,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     sys.path.insert(0, str(REPO))
-    keyframes, retarget, bone_map, _ = rigs.load_package(REPO)
-    rigs.keyframes, rigs.retarget, rigs.bone_map = keyframes, retarget, bone_map
+    keyframes, rig, retarget, bone_map, _ = rigs.load_package(REPO)
+    rigs.keyframes, rigs.rig, rigs.retarget, rigs.bone_map = keyframes, rig, retarget, bone_map
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = rigs.rigify_style()
     names = [b.name for b in obj.data.bones]
@@ -70,10 +99,11 @@ def main(argv=None) -> int:
     mapping = bone_map.detect(names, parents)
     t_detect = time.perf_counter() - t0
     t0 = time.perf_counter()
-    keyframes.probe_rig(obj, mapping)
+    rig.probe(obj, mapping)
     t_probe = time.perf_counter() - t0
     t0 = time.perf_counter()
-    takes = keyframes.retarget_object(obj, mapping, ted, scene_rate=rate)   # all K at once
+    frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
+    takes = rigs.retarget_object(obj, mapping, ted, frame, rate)   # all K at once
     t_retarget = time.perf_counter() - t0
     per_take = [{b: q[k] for b, q in takes.items()} for k in range(args.samples)]
 
@@ -83,9 +113,7 @@ def main(argv=None) -> int:
     t_bulk = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    slow = [keyframes.keyframe_insert_baseline(obj, f"insert {k}", q, 1, args.fps,
-                                               args.fps_base, src_fps=rate)
-            for k, q in enumerate(per_take)]
+    slow = [keyframe_insert_baseline(obj, f"insert {k}", q, 1) for k, q in enumerate(per_take)]
     t_insert = time.perf_counter() - t0
 
     n_keys = sum(len(fc.keyframe_points) for a in bulk for fc in _fcurves(a))
@@ -103,8 +131,8 @@ def main(argv=None) -> int:
     print(f"|{'-' * 40}|{'-' * 10}|{'-' * 13}|")
     for label, sec, keys in (
             ("detect bones", t_detect, None),
-            ("probe_rig alone (part of the next row)", t_probe, None),
-            ("retarget_object (probe + solve, all)", t_retarget, None),
+            ("rig.probe alone (part of the next row)", t_probe, None),
+            ("probe + solve, all takes", t_retarget, None),
             ("write_take (bulk foreach_set)", t_bulk, n_keys),
             ("keyframe_insert per key (baseline)", t_insert, n_keys_insert)):
         rate_txt = f"{keys / sec:,.0f}" if keys else ""

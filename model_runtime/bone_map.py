@@ -286,21 +286,6 @@ def _from_vrm(humanoid: Mapping, rig: _Rig) -> dict:
     return out
 
 
-def guess_family(bone_names: Iterable[str]) -> str:
-    """A label for the UI: 'rigify', 'mixamo', 'unreal', 'vrm', 'character creator', ..."""
-    names = list(bone_names)
-    text = "\n".join(names)
-    rules = (("mixamo", r"mixamorig"), ("character creator", r"CC_Base_"),
-             ("vrm", r"J_Bip_"), ("rigify (generated)", r"^(ORG|DEF)-"),
-             ("3ds max biped", r"^Bip0*1"), ("smpl", r"(^|_)(left|L)_collar"),
-             ("daz", r"^[lr]ShldrBend"), ("makehuman", r"^upperarm01\."),
-             ("unreal", r"^upperarm_[lr]$"), ("rigify (metarig)", r"^spine\.006$"))
-    for label, pattern in rules:
-        if re.search(pattern, text, re.MULTILINE):
-            return label
-    return "generic"
-
-
 # --- mappings ----------------------------------------------------------------------------------
 
 def missing_slots(mapping: Mapping) -> list[str]:
@@ -327,41 +312,6 @@ def validate_mapping(mapping: Mapping, bone_names: Iterable[str] | None = None) 
         if absent:
             raise S2AGInputError(f"the armature has no bone(s) {absent}: map those slots to "
                                  "existing bones or clear them")
-    return out
-
-
-_SIDE_PATTERNS = (r"(?<=[._\-\s])([LlRr])(?=$|[._\-\s\d])",   # upper_arm.L, clavicle_l, _L_
-                  r"^([LlRr])(?=[._\-\sA-Z])",                 # lShldrBend, L_Collar
-                  r"(Left|left|LEFT|Right|right|RIGHT)")        # LeftArm, left_collar
-_SIDE_SWAP = {"L": "R", "l": "r", "R": "L", "r": "l", "Left": "Right", "left": "right",
-              "LEFT": "RIGHT", "Right": "Left", "right": "left", "RIGHT": "LEFT"}
-
-
-def flip_side(name: str) -> str:
-    """The mirrored bone name: .L <-> .R, _l <-> _r, Left <-> Right, lShldr <-> rShldr, ..."""
-    head, sep, tail = name.rpartition(":")
-    for pattern in _SIDE_PATTERNS:
-        new, n = re.subn(pattern, lambda m: _SIDE_SWAP[m.group(1)], tail)
-        if n:
-            return head + sep + new
-    return name
-
-
-def mirror_map(mapping: Mapping, bone_names: Iterable[str] | None = None) -> dict:
-    """Fill each empty side slot from its opposite slot's bone, mirrored by name.
-
-    Only empty slots are filled (what the user set stays); with bone_names, a mirrored name
-    that is not in the rig is left out. This completes a half-done mapping; it is not the motion
-    Mirror option (that is skeleton.mirror_dir_vec on the generated directions).
-    """
-    out = validate_mapping(mapping)
-    names = set(bone_names) if bone_names is not None else None
-    for a, b in zip(SIDE_SLOTS["L"], SIDE_SLOTS["R"]):
-        for src, dst in ((a, b), (b, a)):
-            if out[dst] is None and out[src] is not None:
-                cand = flip_side(out[src])
-                if cand != out[src] and (names is None or cand in names):
-                    out[dst] = cand
     return out
 
 

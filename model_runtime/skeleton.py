@@ -116,10 +116,6 @@ def ted_to_blender(v: np.ndarray) -> np.ndarray:
     return np.asarray(v, np.float32) @ TED_TO_BLENDER.T
 
 
-def blender_to_ted(v: np.ndarray) -> np.ndarray:
-    return np.asarray(v, np.float32) @ TED_TO_BLENDER  # orthogonal: inverse = transpose
-
-
 def mirror_dir_vec(dir_vec: np.ndarray) -> np.ndarray:
     """Swap the speaker's sides: negate x and exchange the left and right arm bones."""
     d = _bone_vectors(dir_vec)

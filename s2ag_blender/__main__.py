@@ -9,6 +9,7 @@ as `bl_ext.<repo>.s2ag`, and the add-on is registered in this process first.
 
 import importlib
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -38,5 +39,19 @@ def main() -> int:
     return cli.main(sys.argv[1:])
 
 
+def _exit_now(status: int) -> None:
+    """End the process with the command's status, skipping Python's teardown: bpy 4.2 and 4.5
+    as modules can crash there (exit status 139 after a finished run)."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        status = main()
+    except SystemExit as exc:   # argparse's --help and bad options
+        if exc.code is not None and not isinstance(exc.code, int):
+            print(exc.code, file=sys.stderr)
+        status = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    _exit_now(status)

@@ -33,7 +33,7 @@ from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import FPS as MODEL_FPS
 from ..model_runtime.take_keys import MAX_BLEND_S
-from . import audio_source, keyframes, mannequin, pipeline, preview, rig, weights_cache
+from . import audio_source, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
 OUTPUT_KINDS = ("blend", "bvh", "rig_bvh", "mp4")
@@ -271,13 +271,19 @@ def _find_rig(blend: Path, name: str | None):
 
 def _checked_rig(blend: Path, obj):
     try:
-        keyframes.check_armature(obj)   # a linked rig cannot take keys
+        rig.check_armature(obj)   # a linked rig cannot take keys
     except S2AGInputError as exc:
         raise UsageError(f"{blend}: {exc}") from None
     return obj
 
 
+NO_SOUND = ("this Blender was built without its audio library (Audaspace), so the speech "
+            "is read from the WAV file and the .blend and MP4 carry no sound")
+
+
 def _add_speech(scene, audio: Path):
+    """The speech as a sound strip at the scene's start; None where this Blender cannot make
+    sound strips but the runtime reads the file (a WAV on a Blender without Audaspace)."""
     if problem := batch.not_a_file(audio):
         raise S2AGInputError(f"the audio file {audio} {problem}")
     se = scene.sequence_editor or scene.sequence_editor_create()
@@ -288,8 +294,12 @@ def _add_speech(scene, audio: Path):
         return strips.new_sound("S2AG " + audio.stem, str(audio.resolve()), channel,
                                 scene.frame_start)
     except RuntimeError as exc:
-        raise S2AGInputError(f"{audio}: Blender cannot open it as sound ({exc}); convert it "
-                             "to WAV") from None
+        if "Audaspace" in str(exc) and audio.suffix.lower() == ".wav":
+            return None
+        hint = ("this Blender has no audio library: give the speech as a WAV file"
+                if "Audaspace" in str(exc) else "convert it to WAV")
+        raise S2AGInputError(f"{audio}: Blender cannot open it as sound "
+                             f"({str(exc).strip()}); {hint}") from None
 
 
 def _style_value(bundle, style: str | None) -> str:
@@ -310,7 +320,11 @@ def _configure(scene, obj, pair, opts: Options, strip) -> None:
         scene.render.fps, scene.render.fps_base = opts.fps
     s = scene.s2ag
     s.target = obj
-    s.audio_source, s.sound_strip, s.start_at = 'STRIP', strip.name, 'STRIP'
+    if strip is None:
+        scene.frame_current = scene.frame_start
+        s.audio_source, s.audio_file = 'FILE', str(Path(pair.audio).resolve())
+    else:
+        s.audio_source, s.sound_strip, s.start_at = 'STRIP', strip.name, 'STRIP'
     s.text_source, s.text_file = 'FILE', str(Path(pair.text).resolve())
     s.n_samples, s.seed = a.samples, a.seed
     s.variation, s.expressiveness, s.mirror = a.variation, a.expressiveness, a.mirror
@@ -401,7 +415,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     duration = len(job.request.speech) / job.request.sample_rate
     last = first + max(int(round(duration * rate)), 1) - 1
     scene.frame_start, scene.frame_end = first, last
-    for w in job.warnings:
+    for w in job.warnings + ([NO_SOUND] if strip is None else []):
         bar.stream.write(f"{bar.label} warning: {w}\n")
 
     finals = opts.plan[pair.name]

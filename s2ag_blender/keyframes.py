@@ -1,19 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Takes as Blender Actions: retargeted quaternions written with bulk F-Curve calls.
+"""Takes as Blender Actions: quaternion keys written with bulk F-Curve calls.
 
-The add-on's path, per batch of K style samples (dir_vec: (K, F, 27) TED directions):
+Per batch of K style samples, with keys solved by `model_runtime.take_keys` on the rig as
+`rig.probe` reads it:
 
-    mapping = bone_map.detect(names, parents)               # or the user's edited mapping
-    keys = retarget_object(obj, mapping, dir_vec, scene_rate=fps / fps_base)
     switches = rigify_fk_switches(obj, mapping.values())    # {} on non-Rigify rigs
     for k in range(K):
-        take = write_take(obj, name_k, {b: q[k] for b, q in keys.items()}, start, fps,
-                          fps_base, src_fps=fps / fps_base, constants=switches)
+        take = write_take(obj, name_k, keys_k, start, fps, fps_base, src_fps=fps / fps_base,
+                          constants=switches)
     assign_take(obj, chosen_take)                            # or nla=True / push_to_nla
-
-`retarget_object` reads the rig as Blender evaluates it (`probe_rig`), so rigs whose keyed
-bones follow one another through constraints (a generated Rigify rig's FK controls) come out
-as exact as plain bone chains; `seed_for_object` gives the model's seed from the current pose.
 
 - A take is always a NEW Action (`bpy.data.actions.new` makes the name unique: "Take" becomes
   "Take.001" when taken; the returned Action carries the real name). Existing actions and their
@@ -46,6 +41,7 @@ import numpy as np
 
 from ..model_runtime import retarget
 from ..model_runtime.errors import S2AGInputError
+from .rig import check_armature
 
 ROTATION_MODE_CHANGED = "s2ag_rotation_mode_changed"
 NOT_QUATERNION = "s2ag_not_quaternion"
@@ -59,178 +55,8 @@ def quaternion_path(bone: str) -> str:
     return f'pose.bones["{bpy.utils.escape_identifier(bone)}"].rotation_quaternion'
 
 
-def check_armature(obj) -> None:
-    """Raise S2AGInputError unless obj is a local (editable) armature object."""
-    if obj is None or getattr(obj, "type", None) != "ARMATURE":
-        what = "nothing" if obj is None else f"'{obj.name}' ({getattr(obj, 'type', '?')})"
-        raise S2AGInputError(f"{what} is not an armature: select the rig (an Armature object) "
-                             "to animate")
-    if obj.library is not None:
-        raise S2AGInputError(f"the rig '{obj.name}' is linked from {obj.library.filepath} and "
-                             "cannot be animated here: make a library override of it (Object > "
-                             "Library Override > Make) and animate the override")
-
-
-def rig_rest_from_object(obj, mapping=None) -> retarget.RigRest:
-    """The armature's rest pose and world matrix as plain data for `model_runtime.retarget`;
-    with a mapping, its bones whose Y axis is off their limb are aimed along it."""
-    check_armature(obj)
-    bones = {b.name: (b.parent.name if b.parent else None, np.array(b.matrix_local, np.float64),
-                      b.length) for b in obj.data.bones}
-    ends = {b: np.array(obj.data.bones[e].head_local, np.float64)
-            for b, e in limb_ends(obj, mapping).items()}
-    return retarget.RigRest.build(bones, np.array(obj.matrix_world, np.float64), ends)
-
-
-def limb_ends(obj, mapping) -> dict[str, str]:
-    """Mapped bone -> the bone at the end of its limb, where its Y axis is not along it."""
-    if not mapping:
-        return {}
-    rest = {b.name: (b.parent.name if b.parent else None, np.array(b.head_local, np.float64),
-                     np.array(b.matrix_local, np.float64)[:3, 1]) for b in obj.data.bones}
-    return retarget.limb_ends(rest, mapping)
-
-
-def current_pose_quats(obj, bone_names=None) -> dict[str, np.ndarray]:
-    """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
-    bones = obj.pose.bones if bone_names is None else [obj.pose.bones[n] for n in bone_names]
-    return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64) for pb in bones}
-
-
-# --- the rig as Blender evaluates it (constraints, drivers, inherit options) -----------------
-
-PROBE_AXIS = tuple(np.array([1.0, 2.0, 3.0]) / np.sqrt(14.0))   # no bone's axis in particular
-PROBE_ANGLE = 0.4              # radians
-
-
-def _pose_values(pb) -> tuple:
-    return (pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
-            tuple(pb.rotation_axis_angle), tuple(pb.location), tuple(pb.scale))
-
-
-def _restore_pose_values(pb, values) -> None:
-    (pb.rotation_mode, pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle,
-     pb.location, pb.scale) = values
-
-
-def _evaluated(obj, names) -> dict[str, np.ndarray]:
-    bpy.context.view_layer.update()
-    return {n: np.array(obj.pose.bones[n].matrix, np.float64) for n in names}
-
-
-def _rotation_of(m4: np.ndarray) -> np.ndarray:
-    """The rotation part of (..., 4, 4) matrices, scale dropped (Rigify's copy-scale helpers)."""
-    u, _, vt = np.linalg.svd(m4[..., :3, :3])
-    return u @ vt
-
-
-def probe_rig(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
-    """The mapped bones as Blender evaluates them now, for `retarget`.
-
-    Returns a RigRest of the mapped bones alone: their "rest" is their evaluated current pose
-    (so constraints, drivers and inherit options are included), their parents the mapped bones
-    they really follow, with how much (found by turning each bone a little and watching the
-    others: on a generated Rigify rig the FK arm follows shoulder.L through ORG/MCH bones, the
-    neck follows the chest by neck_follow, the head none). Also each bone's current local
-    rotation. The pose is put back exactly afterwards.
-    """
-    check_armature(obj)
-    bones = [b for b in dict.fromkeys(mapping.values()) if b]
-    missing = [b for b in bones if b not in obj.pose.bones]
-    if missing:
-        raise S2AGInputError(f"the rig '{obj.name}' has no bone(s) {missing}: detect the bones "
-                             "again or fix the mapping")
-    saved = {b: _pose_values(obj.pose.bones[b]) for b in bones}
-    current = {b: np.array(obj.pose.bones[b].matrix_basis.to_quaternion(), np.float64)
-               for b in bones}
-    from mathutils import Matrix
-    turn = Matrix.Rotation(PROBE_ANGLE, 4, PROBE_AXIS)
-    weights = {}
-    try:
-        before = _evaluated(obj, bones)
-        rot0 = dict(zip(bones, _rotation_of(np.stack([before[b] for b in bones]))))
-        rot0_t = np.stack([rot0[b].T for b in bones])
-        for k, a in enumerate(bones):
-            pb = obj.pose.bones[a]
-            pb.matrix_basis = pb.matrix_basis @ turn
-            after = _evaluated(obj, bones)
-            _restore_pose_values(pb, saved[a])
-            turns = _rotation_of(np.stack([after[b] for b in bones])) @ rot0_t
-            for b, w in zip(bones, retarget.follow_weights(turns[k], turns)):
-                if b != a:
-                    weights[b, a] = float(w)
-    finally:
-        for b, values in saved.items():
-            _restore_pose_values(obj.pose.bones[b], values)
-        bpy.context.view_layer.update()
-    parents = _followed_parents(bones, weights)
-    ends = {b: np.array(obj.pose.bones[e].head, np.float64)
-            for b, e in limb_ends(obj, mapping).items()}
-    rest = {}
-    for b in bones:
-        m = np.eye(4)
-        m[:3, :3], m[:3, 3] = rot0[b], before[b][:3, 3]
-        parent, w = parents[b]
-        rest[b] = (parent, m, obj.data.bones[b].length, w)
-    return retarget.RigRest.build(rest, np.array(obj.matrix_world, np.float64), ends), current
-
-
-def _followed_parents(bones, weights) -> dict[str, tuple[str | None, float]]:
-    """Per bone, the mapped bone it follows most closely: the rigidly followed one that itself
-    follows the most others (the nearest in the chain), else the most-followed partial one."""
-    def followed(b, rigid):
-        return [a for a in bones if a != b and weights[b, a] > (0.99 if rigid else 0.05)
-                and weights[a, b] < 0.05]   # mutual following would make a loop
-    out = {}
-    for b in bones:
-        rigid = followed(b, True)
-        if rigid:
-            a = max(rigid, key=lambda a: (len(followed(a, True)), weights[b, a]))
-            out[b] = (a, 1.0)
-            continue
-        partial = followed(b, False)
-        a = max(partial, key=lambda a: weights[b, a]) if partial else None
-        out[b] = (a, weights[b, a] if a else 1.0)
-    return out
-
-
-def retarget_object(obj, mapping, dir_vec_ted, scene_rate: float | None = None,
-                    src_fps: float = 15, frame=None) -> dict[str, np.ndarray]:
-    """Generated TED directions (..., F, 27) -> bone -> (..., N, 4) keys for write_take.
-
-    The path the add-on should use: the rig as evaluated (`probe_rig`), the character frame
-    from its rest pose, directions resampled to scene_rate (then write with src_fps=scene_rate;
-    without it, the keys stay at src_fps). Keys are whole local rotations (current pose
-    composed with the solved turn), sign-continuous. To solve off the main thread, call
-    probe_rig here and, in the worker, retarget.retarget_ted(probed, ...) then
-    retarget.compose_on_current(current, turns): both are plain numpy.
-    """
-    probed, current = probe_rig(obj, mapping)
-    if frame is None:
-        frame = retarget.character_frame(rig_rest_from_object(obj, mapping), mapping)
-    turns = retarget.retarget_ted(probed, mapping, dir_vec_ted, None, frame, src_fps,
-                                  scene_rate)
-    return retarget.compose_on_current(current, turns)
-
-
-def seed_for_object(obj, mapping, mean_dir_vec=None, frame=None) -> np.ndarray:
-    """The rig's current (evaluated) pose as the model's (27,) TED seed; unmapped: the mean."""
-    probed, _ = probe_rig(obj, mapping)
-    if frame is None:
-        frame = retarget.character_frame(rig_rest_from_object(obj, mapping), mapping)
-    args = () if mean_dir_vec is None else (mean_dir_vec,)
-    return retarget.seed_pose_directions(probed, mapping, {}, *args, frame=frame)
-
-
 def bones_not_in_quaternion_mode(obj, bone_names) -> list[str]:
     return [n for n in bone_names if obj.pose.bones[n].rotation_mode != "QUATERNION"]
-
-
-def take_frame_range(n_src: int, frame_start: float, scene_fps_num: float,
-                     scene_fps_base: float = 1.0, src_fps: float = 15) -> tuple[float, float]:
-    """(first, last) scene frame of a take of n_src source frames."""
-    n = retarget.scene_frame_count(n_src, src_fps, _scene_rate(scene_fps_num, scene_fps_base))
-    return float(frame_start), float(frame_start + n - 1)
 
 
 def _scene_rate(fps_num, fps_base) -> float:
@@ -398,37 +224,3 @@ def rigify_fk_switches(obj, bone_names) -> dict[str, float]:
         if holder is not None and "IK_FK" in holder.keys():
             out[f'pose.bones["{bpy.utils.escape_identifier(holder.name)}"]["IK_FK"]'] = 1.0
     return out
-
-
-def keyframe_insert_baseline(obj, action_name: str, bone_quats, frame_start: float,
-                             scene_fps_num: float, scene_fps_base: float = 1.0,
-                             src_fps: float = 15):
-    """The same keys as write_take, one `keyframe_insert` per key: for the benchmark only.
-
-    Assigns the new action while inserting, then puts the rig's action and pose back.
-    """
-    check_armature(obj)
-    keys = _resampled(obj, bone_quats, src_fps, _scene_rate(scene_fps_num, scene_fps_base))
-    n = len(next(iter(keys.values())))
-    ad = obj.animation_data or obj.animation_data_create()
-    before = (ad.action, getattr(ad, "action_slot", None))
-    pose = {b: tuple(obj.pose.bones[b].rotation_quaternion) for b in keys}
-    action = bpy.data.actions.new(str(action_name))
-    ad.action = action
-    try:
-        bones = [(obj.pose.bones[b], q) for b, q in keys.items()]
-        for k in range(n):
-            frame = float(frame_start) + k
-            for pb, q in bones:
-                pb.rotation_quaternion = q[k]
-                for i in range(4):
-                    pb.keyframe_insert("rotation_quaternion", index=i, frame=frame,
-                                       group=pb.name)
-    finally:
-        ad.action = before[0]
-        if before[0] is not None and before[1] is not None:
-            ad.action_slot = before[1]
-        for b, q in pose.items():
-            obj.pose.bones[b].rotation_quaternion = q
-    action.use_fake_user = True
-    return action

@@ -68,12 +68,12 @@ def _style(settings, bundle) -> tuple[Style, str]:
 
 
 def _probe_at(scene, obj, mapping, frame: int):
-    """The rig as evaluated at `frame` (keyframes.probe_rig); the playhead is put back."""
+    """The rig as evaluated at `frame` (rig.probe); the playhead is put back."""
     here, sub = scene.frame_current, scene.frame_subframe
     if here != frame:
         scene.frame_set(frame)
     try:
-        return keyframes.probe_rig(obj, mapping)
+        return rig.probe(obj, mapping)
     finally:
         if here != frame:
             scene.frame_set(here, subframe=sub)
@@ -115,7 +115,7 @@ def prepare(context, saving: bool = False) -> Job:
     track = subtitles.check_against_audio(track, speech.duration_s)
     at_strip = settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'
     frame_start = speech.start_frame if at_strip else scene.frame_current
-    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj, mapping), mapping)
+    frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
     # the keys are turns from the rig as Blender shows it at the start frame. The model starts
     # in its own talking pose (a rig's T-pose as its seed takes seconds to wear off); the

@@ -13,7 +13,7 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from ..model_runtime import retarget
-from . import keyframes, mannequin
+from . import keyframes, mannequin, rig
 
 CAMERA_NAME = "S2AG Preview Camera"
 MARGIN = 1.12          # room around the motion's extent
@@ -113,7 +113,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     """Set the scene up to render the preview: copies of the rig for extra takes, a camera
     framing them all, Workbench and video settings. Returns the camera object."""
     first, last = frame_range
-    frame = retarget.character_frame(keyframes.rig_rest_from_object(obj, mapping), mapping)
+    frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
     left, back, up = (Vector(frame[:, i]) for i in range(3))
     if not _deformed_meshes(obj):
         _stick_figure(obj, scene.collection)

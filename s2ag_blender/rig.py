@@ -1,18 +1,26 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""What the bpy-free retargeting needs to know about an armature, read on the main thread."""
+"""What the bpy-free runtime needs to know about an armature, read on the main thread: the
+one check that it can be animated, its bones and mapping, its rest pose (`rest`) and the
+pose Blender evaluates (`probe`)."""
 
 from __future__ import annotations
 
+import bpy
 import numpy as np
 
-from ..model_runtime import bone_map
+from ..model_runtime import bone_map, retarget
 from ..model_runtime.errors import S2AGInputError
 
 
 def target_armature(context, settings):
-    """The rig to animate: the panel's target, else the active object; refused when it cannot
-    be animated here."""
+    """The rig to animate: the panel's target, else the active object."""
     obj = settings.target or context.active_object
+    check_armature(obj)
+    return obj
+
+
+def check_armature(obj) -> None:
+    """Raise S2AGInputError unless obj is an armature object that can take keys here."""
     if obj is None:
         raise S2AGInputError("no armature is chosen: select the rig (or pick it as the target "
                              "in the S2AG panel); Add S2AG Mannequin makes one to try")
@@ -20,13 +28,138 @@ def target_armature(context, settings):
         raise S2AGInputError(f"'{obj.name}' is a {obj.type.lower()}, not an armature: select "
                              "the character's armature or pick it as the target in the S2AG "
                              "panel")
-    if obj.library is not None or obj.data.library is not None:
-        lib = (obj.library or obj.data.library).filepath
-        raise S2AGInputError(f"the armature '{obj.name}' is linked from {lib} and cannot be "
-                             "animated here: make it local (Object > Relations > Make Local) or "
-                             "make a library override (Object > Library Override > Make)")
-    return obj
+    # The keys go on the object: linked armature data under a local object is fine.
+    if obj.library is not None:
+        raise S2AGInputError(f"the armature '{obj.name}' is linked from {obj.library.filepath} "
+                             "and cannot be animated here: make it local (Object > Relations > "
+                             "Make Local) or make a library override (Object > Library Override "
+                             "> Make)")
 
+
+def rest(obj, mapping=None) -> retarget.RigRest:
+    """The armature's rest pose and world matrix as plain data for `model_runtime.retarget`;
+    with a mapping, its bones whose Y axis is off their limb are aimed along it."""
+    check_armature(obj)
+    bones = {b.name: (b.parent.name if b.parent else None, np.array(b.matrix_local, np.float64),
+                      b.length) for b in obj.data.bones}
+    ends = {b: np.array(obj.data.bones[e].head_local, np.float64)
+            for b, e in limb_ends(obj, mapping).items()}
+    return retarget.RigRest.build(bones, np.array(obj.matrix_world, np.float64), ends)
+
+
+def limb_ends(obj, mapping) -> dict[str, str]:
+    """Mapped bone -> the bone at the end of its limb, where its Y axis is not along it."""
+    if not mapping:
+        return {}
+    rest = {b.name: (b.parent.name if b.parent else None, np.array(b.head_local, np.float64),
+                     np.array(b.matrix_local, np.float64)[:3, 1]) for b in obj.data.bones}
+    return retarget.limb_ends(rest, mapping)
+
+
+def current_pose_quats(obj, bone_names=None) -> dict[str, np.ndarray]:
+    """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
+    bones = obj.pose.bones if bone_names is None else [obj.pose.bones[n] for n in bone_names]
+    return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64) for pb in bones}
+
+
+# --- the rig as Blender evaluates it (constraints, drivers, inherit options) -----------------
+
+PROBE_AXIS = tuple(np.array([1.0, 2.0, 3.0]) / np.sqrt(14.0))   # no bone's axis in particular
+PROBE_ANGLE = 0.4              # radians
+
+
+def _pose_values(pb) -> tuple:
+    return (pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler),
+            tuple(pb.rotation_axis_angle), tuple(pb.location), tuple(pb.scale))
+
+
+def _restore_pose_values(pb, values) -> None:
+    (pb.rotation_mode, pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle,
+     pb.location, pb.scale) = values
+
+
+def _evaluated(obj, names) -> dict[str, np.ndarray]:
+    bpy.context.view_layer.update()
+    return {n: np.array(obj.pose.bones[n].matrix, np.float64) for n in names}
+
+
+def _rotation_of(m4: np.ndarray) -> np.ndarray:
+    """The rotation part of (..., 4, 4) matrices, scale dropped (Rigify's copy-scale helpers)."""
+    u, _, vt = np.linalg.svd(m4[..., :3, :3])
+    return u @ vt
+
+
+def probe(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
+    """The mapped bones as Blender evaluates them now, for `model_runtime.retarget`.
+
+    Returns a RigRest of the mapped bones alone: their "rest" is their evaluated current pose
+    (so constraints, drivers and inherit options are included), their parents the mapped bones
+    they really follow, with how much (found by turning each bone a little and watching the
+    others: on a generated Rigify rig the FK arm follows shoulder.L through ORG/MCH bones, the
+    neck follows the chest by neck_follow, the head none). Also each bone's current local
+    rotation. The pose is put back exactly afterwards.
+    """
+    check_armature(obj)
+    bones = [b for b in dict.fromkeys(mapping.values()) if b]
+    missing = [b for b in bones if b not in obj.pose.bones]
+    if missing:
+        raise S2AGInputError(f"the rig '{obj.name}' has no bone(s) {missing}: detect the bones "
+                             "again or fix the mapping")
+    saved = {b: _pose_values(obj.pose.bones[b]) for b in bones}
+    current = {b: np.array(obj.pose.bones[b].matrix_basis.to_quaternion(), np.float64)
+               for b in bones}
+    from mathutils import Matrix
+    turn = Matrix.Rotation(PROBE_ANGLE, 4, PROBE_AXIS)
+    weights = {}
+    try:
+        before = _evaluated(obj, bones)
+        rot0 = dict(zip(bones, _rotation_of(np.stack([before[b] for b in bones]))))
+        rot0_t = np.stack([rot0[b].T for b in bones])
+        for k, a in enumerate(bones):
+            pb = obj.pose.bones[a]
+            pb.matrix_basis = pb.matrix_basis @ turn
+            after = _evaluated(obj, bones)
+            _restore_pose_values(pb, saved[a])
+            turns = _rotation_of(np.stack([after[b] for b in bones])) @ rot0_t
+            for b, w in zip(bones, retarget.follow_weights(turns[k], turns)):
+                if b != a:
+                    weights[b, a] = float(w)
+    finally:
+        for b, values in saved.items():
+            _restore_pose_values(obj.pose.bones[b], values)
+        bpy.context.view_layer.update()
+    parents = _followed_parents(bones, weights)
+    ends = {b: np.array(obj.pose.bones[e].head, np.float64)
+            for b, e in limb_ends(obj, mapping).items()}
+    rest = {}
+    for b in bones:
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = rot0[b], before[b][:3, 3]
+        parent, w = parents[b]
+        rest[b] = (parent, m, obj.data.bones[b].length, w)
+    return retarget.RigRest.build(rest, np.array(obj.matrix_world, np.float64), ends), current
+
+
+def _followed_parents(bones, weights) -> dict[str, tuple[str | None, float]]:
+    """Per bone, the mapped bone it follows most closely: the rigidly followed one that itself
+    follows the most others (the nearest in the chain), else the most-followed partial one."""
+    def followed(b, rigid):
+        return [a for a in bones if a != b and weights[b, a] > (0.99 if rigid else 0.05)
+                and weights[a, b] < 0.05]   # mutual following would make a loop
+    out = {}
+    for b in bones:
+        rigid = followed(b, True)
+        if rigid:
+            a = max(rigid, key=lambda a: (len(followed(a, True)), weights[b, a]))
+            out[b] = (a, 1.0)
+            continue
+        partial = followed(b, False)
+        a = max(partial, key=lambda a: weights[b, a]) if partial else None
+        out[b] = (a, weights[b, a] if a else 1.0)
+    return out
+
+
+# --- bones and mapping -------------------------------------------------------------------------
 
 def bone_parents(obj) -> dict:
     return {b.name: (b.parent.name if b.parent else None) for b in obj.data.bones}
@@ -116,14 +249,3 @@ def fill_settings(settings, mapping: dict) -> None:
         row = settings.bone_map.add()
         row.slot = slot
         row.bone = mapping.get(slot) or ""
-
-
-def bone_world_directions(obj, bone_names) -> np.ndarray:
-    """(n, 3) unit world directions (head -> tail) of the posed bones, as evaluated now."""
-    mw = obj.matrix_world
-    out = np.zeros((len(bone_names), 3))
-    for i, name in enumerate(bone_names):
-        pb = obj.pose.bones[name]
-        d = np.array(mw @ pb.tail - mw @ pb.head)
-        out[i] = d / max(np.linalg.norm(d), 1e-12)
-    return out

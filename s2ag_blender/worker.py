@@ -34,13 +34,6 @@ class Worker:
     def cancel(self) -> None:
         self._cancel.set()
 
-    @property
-    def cancel_requested(self) -> bool:
-        return self._cancel.is_set()
-
-    def is_alive(self) -> bool:
-        return self._thread.is_alive()
-
     def join(self, timeout: float | None = None) -> None:
         self._thread.join(timeout)
 

@@ -48,9 +48,11 @@ def profile_env(profile: Path) -> dict:
     return env
 
 
-def run_driver(driver: Path, zip_path: Path, tmp_path: Path, *args, timeout=300) -> tuple:
-    """(result dict, log) of one driver run in a fresh bpy process."""
-    proc = subprocess.run([sys.executable, "-I", str(driver), str(zip_path), *map(str, args)],
+def run_driver(driver: Path, zip_path: Path, tmp_path: Path, *args, timeout=300,
+               python=sys.executable) -> tuple:
+    """(result dict, log) of one driver run in a fresh bpy process (`python`: another
+    Blender's, see test_blender_versions.py)."""
+    proc = subprocess.run([str(python), "-I", str(driver), str(zip_path), *map(str, args)],
                           capture_output=True, text=True, env=profile_env(tmp_path),
                           cwd=tmp_path, timeout=timeout, stdin=subprocess.DEVNULL)
     log = f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"

@@ -13,15 +13,16 @@ from addon_support import profile_env, run_driver
 HERE = Path(__file__).resolve().parent
 
 
-def install(zip_path: Path, profile: Path) -> Path:
+def install(zip_path: Path, profile: Path, python=sys.executable) -> Path:
     """Blender's own installer into `profile`; the installed extension's folder."""
-    result, _ = run_driver(HERE / "cli_install_driver.py", zip_path, profile)
+    result, _ = run_driver(HERE / "cli_install_driver.py", zip_path, profile, python=python)
     return Path(result["installed"])
 
 
-def run_cli(installed: Path, profile: Path, *args, timeout=600) -> subprocess.CompletedProcess:
+def run_cli(installed: Path, profile: Path, *args, timeout=600,
+            python=sys.executable) -> subprocess.CompletedProcess:
     """`python -m s2ag_blender ARGS` as a user runs it, from the installed extension."""
-    return subprocess.run([sys.executable, "-m", "s2ag_blender", *map(str, args)],
+    return subprocess.run([str(python), "-m", "s2ag_blender", *map(str, args)],
                           cwd=installed, env=profile_env(profile), capture_output=True,
                           text=True, timeout=timeout, stdin=subprocess.DEVNULL)
 

@@ -28,7 +28,8 @@ def load_package(repo: Path):
     layer.__path__ = [str(repo / "s2ag_blender")]
     sys.modules["s2ag.s2ag_blender"] = layer
     keyframes = importlib.import_module("s2ag.s2ag_blender.keyframes")
-    return (keyframes, importlib.import_module("s2ag.model_runtime.retarget"),
+    return (keyframes, importlib.import_module("s2ag.s2ag_blender.rig"),
+            importlib.import_module("s2ag.model_runtime.retarget"),
             importlib.import_module("s2ag.model_runtime.bone_map"),
             importlib.import_module("s2ag.model_runtime.errors").S2AGInputError)
 
@@ -322,6 +323,13 @@ def measure(obj, mapping, expected_world, frame_start, n_frames, limb_end=None):
     return float(np.degrees(err.max()))
 
 
+def retarget_object(obj, mapping, ted, frame, scene_rate=None):
+    """The add-on's solve: the rig as Blender evaluates it, turns composed on its pose."""
+    probed, current = rig.probe(obj, mapping)
+    turns = retarget.retarget_ted(probed, mapping, ted, None, frame, 15, scene_rate)
+    return retarget.compose_on_current(current, turns)
+
+
 def run_rig(label, obj, motions, result):
     names = [b.name for b in obj.data.bones]
     parents = {b.name: (b.parent.name if b.parent else None) for b in obj.data.bones}
@@ -331,7 +339,7 @@ def run_rig(label, obj, motions, result):
     user_action = pre_existing_action(obj, HIPS[base], mapping["upper_arm.L"],
                                       with_strip=label == "rigify")
     before = snapshot(obj, user_action)
-    rest = keyframes.rig_rest_from_object(obj, mapping)
+    rest = rig.rest(obj, mapping)
     frame = retarget.character_frame(rest, mapping)
     result[f"{label}_facing_error_deg"] = math.degrees(math.acos(np.clip(
         np.dot(frame @ np.array([0, -1.0, 0]), world_facing(obj, label)), -1, 1)))
@@ -354,11 +362,11 @@ def run_rig(label, obj, motions, result):
             scene.frame_set(frame_start)   # the current pose at the start frame
             # "scene": directions slerped to the scene rate and solved there (the add-on's
             # path); "quat15": solved at 15 fps and slerped by write_take.
-            paths = {"scene": (keyframes.retarget_object(obj, mapping, ted, rate), rate),
-                     "quat15": (keyframes.retarget_object(obj, mapping, ted), 15)}
+            paths = {"scene": (retarget_object(obj, mapping, ted, frame, rate), rate),
+                     "quat15": (retarget_object(obj, mapping, ted, frame), 15)}
             if rate_name == "24" and label != "rigify_generated":
                 # The bpy-free rest-pose model alone (no probe): exact on constraint-free rigs.
-                base = keyframes.current_pose_quats(obj)
+                base = rig.current_pose_quats(obj)
                 paths["plain"] = (retarget.retarget_ted(rest, mapping, ted, base, frame,
                                                         scene_rate=rate), rate)
             for path, (quats, src_fps) in paths.items():
@@ -443,8 +451,8 @@ def bad_input(obj, quats, result, tmp):
 
 
 def main(repo, motions_path, tmp):
-    global keyframes, retarget, bone_map, S2AGInputError
-    keyframes, retarget, bone_map, S2AGInputError = load_package(Path(repo))
+    global keyframes, rig, retarget, bone_map, S2AGInputError
+    keyframes, rig, retarget, bone_map, S2AGInputError = load_package(Path(repo))
     bpy.ops.wm.read_factory_settings(use_empty=True)
     data = np.load(motions_path)
     motions = {k: data[k] for k in data.files}

@@ -378,23 +378,6 @@ def test_parse_name(name, side, core, index, kind):
     assert (p.side, p.core, p.index, p.kind) == (side, core, index, kind)
 
 
-def test_flip_side_and_mirror_map():
-    for a, b in [("upper_arm.L", "upper_arm.R"), ("clavicle_l", "clavicle_r"),
-                 ("mixamorig:LeftArm", "mixamorig:RightArm"), ("lShldrBend", "rShldrBend"),
-                 ("CC_Base_L_Upperarm", "CC_Base_R_Upperarm"), ("left_elbow", "right_elbow"),
-                 ("DEF-forearm.L.001", "DEF-forearm.R.001"), ("Bip01 L Forearm", "Bip01 R Forearm"),
-                 ("upper_arm_fk.L", "upper_arm_fk.R"), ("spine", "spine")]:
-        assert bone_map.flip_side(a) == b and bone_map.flip_side(b) == a
-    half = {"spine": "Spine2", "clavicle.L": "LeftShoulder", "upper_arm.L": "LeftArm",
-            "forearm.L": "LeftForeArm", "upper_arm.R": "MyArm"}
-    names = ["Spine2", "LeftShoulder", "LeftArm", "LeftForeArm", "RightShoulder", "MyArm"]
-    m = bone_map.mirror_map(half, names)
-    assert m["clavicle.R"] == "RightShoulder"   # filled, and it exists
-    assert m["upper_arm.R"] == "MyArm"          # what the user set stays
-    assert m["forearm.R"] is None               # RightForeArm is not in the rig
-    assert bone_map.mirror_map(half)["forearm.R"] == "RightForeArm"
-
-
 def test_validate_mapping_errors():
     with pytest.raises(S2AGInputError, match="unknown slot"):
         bone_map.validate_mapping({"tail": "Bone"})
@@ -438,10 +421,3 @@ def test_load_preset_rejects_bad_files(tmp_path, content, message):
         bone_map.load_preset(path)
     with pytest.raises(S2AGInputError, match="does not exist"):
         bone_map.load_preset(tmp_path / "missing.json")
-
-
-def test_guess_family():
-    assert bone_map.guess_family(MIXAMO) == "mixamo"
-    assert bone_map.guess_family(RIGIFY_GENERATED) == "rigify (generated)"
-    assert bone_map.guess_family(UE5) == "unreal"
-    assert bone_map.guess_family(GENERIC_DOT) == "generic"
