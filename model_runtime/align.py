@@ -27,6 +27,7 @@ from itertools import groupby
 import numpy as np
 
 from .errors import S2AGInputError
+from .timing import SAMPLE_RATE
 from .text import TimedWord, tokenize
 
 FRAME_S = 0.025  # analysis window
@@ -110,7 +111,7 @@ def _merge_close(segments, min_gap_s):
     return [(s, e) for s, e in merged]
 
 
-def speech_segments(wav16k, sr: int = 16000, *, min_gap_s: float = MIN_GAP_S,
+def speech_segments(wav16k, sr: int = SAMPLE_RATE, *, min_gap_s: float = MIN_GAP_S,
                     min_segment_s: float = MIN_SEGMENT_S) -> list[tuple[float, float]]:
     """(start_s, end_s) of each stretch of speech, in order; [] when there is none."""
     levels = frame_levels_db(wav16k, sr)
@@ -227,7 +228,7 @@ def _align_lines(line_timings, segments, weight) -> list[TimedWord]:
     return placed
 
 
-def align_words(transcript_or_tokens, wav16k, sr: int = 16000, line_timings=None,
+def align_words(transcript_or_tokens, wav16k, sr: int = SAMPLE_RATE, line_timings=None,
                 *, weight=spoken_weight) -> list[TimedWord]:
     """Estimated (word, start, end) for every token of the transcript, in order.
 

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from .errors import S2AGInputError
+from .timing import SAMPLE_RATE
 
-TARGET_RATE = 16000
 
 # Checks in validate_speech. Levels are in full-scale units (1.0 = 0 dBFS).
 MIN_SAMPLE_RATE = 8000  # below this speech loses the bands the mel features use
@@ -103,7 +103,7 @@ def load_speech(path: str | Path) -> tuple[np.ndarray, int]:
         validate_speech(signal, rate)
     except S2AGInputError as exc:
         raise S2AGInputError(f"{path}: {exc}") from None
-    return to_16k(signal, rate), TARGET_RATE
+    return to_16k(signal, rate), SAMPLE_RATE
 
 
 def _read_pcm_with_wave(reader: wave.Wave_read, path: Path) -> tuple[np.ndarray, int]:
@@ -334,7 +334,7 @@ def to_16k(signal: np.ndarray, sr: int) -> np.ndarray:
     return _resample_polyphase(as_mono_float(signal), up, down).astype(np.float32)
 
 
-def resampling_ratio(sr: int, target: int = TARGET_RATE) -> tuple[int, int]:
+def resampling_ratio(sr: int, target: int = SAMPLE_RATE) -> tuple[int, int]:
     """(up, down) in lowest terms with target / sr = up / down."""
     common = math.gcd(int(sr), int(target))
     return int(target) // common, int(sr) // common

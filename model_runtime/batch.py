@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import S2AGInputError, listed
+from .subtitles import TEXT_SUFFIXES
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aiff", ".aif", ".m4a", ".opus")
-TEXT_SUFFIXES = (".txt", ".srt", ".vtt", ".json")
 OUTPUT_SUFFIXES = {"blend": ".blend", "bvh": ".bvh", "rig_bvh": ".rig.bvh", "mp4": ".mp4"}
 
 

@@ -13,6 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from .errors import S2AGInputError
+from .timing import N_POSES, N_SEED
 
 # The paper's ablations, named after what they change.
 VARIANTS = ("s2ag", "no_mfcc", "no_affective")
@@ -21,8 +22,8 @@ VARIANTS = ("s2ag", "no_mfcc", "no_affective")
 @dataclass(frozen=True)
 class ModelConfig:
     variant: str = "s2ag"  # "no_mfcc": GTC raw-wave encoder; "no_affective": raw seed + conv discriminator
-    n_poses: int = 34
-    n_pre_poses: int = 4
+    n_poses: int = N_POSES
+    n_pre_poses: int = N_SEED
     pose_dim: int = 27
     n_words: int = 20
     word_embed_dim: int = 300

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import align, audio, backend, synthesis
+from .timing import SAMPLE_RATE
 from .errors import S2AGInputError
 from .synthesis import Motion, Style
 from .text import Vocab, as_timed_word, tokenize
@@ -29,14 +30,14 @@ class Request:
 
     speech: str | Path | np.ndarray        # a WAV path, or mono samples at `sample_rate`
     text: str | list | None = None         # plain text (aligned automatically) or timed words
-    sample_rate: int = 16000               # only for samples given as an array
+    sample_rate: int = SAMPLE_RATE               # only for samples given as an array
     n_samples: int = 1                     # style samples (K takes from one pass)
     style: Style | None = None
     seed_pose: np.ndarray | None = None    # (27,) or (4, 27) unit directions, TED frame
     line_timings: list | None = None       # [(start_s, end_s, text)] from subtitles
 
 
-def load_speech(speech, sample_rate: int = 16000) -> np.ndarray:
+def load_speech(speech, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
     if isinstance(speech, (str, Path)):
         return audio.load_speech(speech)[0]
     signal = audio.as_mono_float(speech, dtype=None)
@@ -54,7 +55,7 @@ def timed_words(text, wav16k: np.ndarray, line_timings=None) -> list:
     if isinstance(text, str):
         return align.align_words(text, wav16k)
     words = [as_timed_word(w) for w in text]
-    duration = len(wav16k) / synthesis.SAMPLE_RATE
+    duration = len(wav16k) / SAMPLE_RATE
     if words and min(w.start for w in words) >= duration:
         raise S2AGInputError(f"the text's timings start at {words[0].start:.2f} s, after the "
                              f"speech ends ({duration:.2f} s): check that they belong together")

@@ -22,8 +22,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .audio import as_mono_float
 from .errors import S2AGInputError
+from .timing import SAMPLE_RATE, WINDOW_SAMPLES
 
-SAMPLE_RATE = 16000
 N_FFT = 2048
 HOP_LENGTH = 512
 N_MELS = 128
@@ -32,7 +32,6 @@ FEATURE_ROWS = 3 * N_MFCC - 5  # 14 + 12 + 11 = 37
 MFCC_SCALE = 1000.0
 AMIN = 1e-10
 TOP_DB = 80.0
-WINDOW_SAMPLES = 36266  # int(34 / 15 * 16000): one inference window
 PAD_MODES = ("constant", "reflect")
 
 # Frames that go through the FFT together: bounds memory on long inputs and keeps the

@@ -30,6 +30,23 @@ MAX_WORDS_PER_SECOND = 7.0
 # Timings may overrun the audio by this much (subtitles linger, recognisers round up).
 END_TOLERANCE_S = 0.5
 
+# The text files read, in one place: suffix -> what it holds. The parser dispatch, the
+# folder pairing and every message and help text that lists them come from here.
+TEXT_FORMATS = {".txt": "a transcript", ".srt": "subtitles", ".vtt": "subtitles",
+                ".json": "word timings"}
+TEXT_SUFFIXES = tuple(TEXT_FORMATS)
+SUBTITLE_SUFFIXES = tuple(s for s, kind in TEXT_FORMATS.items() if kind == "subtitles")
+
+
+def described_formats() -> str:
+    """'a transcript (.txt), subtitles (.srt, .vtt) or word timings (.json)'."""
+    kinds = {}
+    for suffix, kind in TEXT_FORMATS.items():
+        kinds.setdefault(kind, []).append(suffix)
+    parts = [f"{kind} ({', '.join(suffixes)})" for kind, suffixes in kinds.items()]
+    return ", ".join(parts[:-1]) + " or " + parts[-1]
+
+
 _TIMESTAMP = r"(?:(\d+):)?(\d{1,2}):(\d{1,2})(?:[.,](\d{1,3}))?"
 _CUE_TIMING = re.compile(rf"^\s*{_TIMESTAMP}\s*-->\s*{_TIMESTAMP}(?=\s|$)")  # then settings
 _TAG = re.compile(r"<[^>]*>|\{\\[^}]*\}")  # <i>, <v Name>, <00:01.000>, {\an8}
@@ -230,7 +247,7 @@ def parse_text_source(content: str, name: str = "") -> TextTrack:
     stripped = content.lstrip("\ufeff \t\r\n")
     if suffix == ".json" or (not suffix and stripped[:1] in "{["):
         return parse_word_json(stripped, source)
-    if suffix in (".srt", ".vtt") or (suffix != ".txt" and looks_like_subtitles(content)):
+    if suffix in SUBTITLE_SUFFIXES or (suffix != ".txt" and looks_like_subtitles(content)):
         return TextTrack(lines=parse_subtitles(content, source), source=source)
     if not tokenize(content):
         raise S2AGInputError(f"{source} has no words in it; put the spoken text in it")
@@ -238,7 +255,7 @@ def parse_text_source(content: str, name: str = "") -> TextTrack:
 
 
 def read_text_file(path) -> TextTrack:
-    """A .srt, .vtt, .json or .txt file (UTF-8, BOM allowed) -> TextTrack."""
+    """One of the TEXT_FORMATS files (UTF-8, BOM allowed) -> TextTrack."""
     path = Path(path)
     if not path.is_file():
         raise S2AGInputError(f"the text file {path} does not exist; choose the transcript or "

@@ -3,7 +3,9 @@
 
 Windows are 34 frames (2.267 s at 15 fps) and start every 30 frames (2 s). Window
 k > 0 is seeded with the last 4 raw output frames of window k - 1 (constraint bit
-set) and its first 4 frames are cross-faded with them. Only that seed is
+set) and its first 4 frames are cross-faded with them. Those sizes are the model's
+(`WindowGeometry.of(cfg)`): weights with another window length work alike, or are
+refused when their MFCC encoder does not fit it. Only that seed is
 sequential: every window's speech (MFCC + text) is encoded up front, a chunk of
 windows at a time so memory is bounded by the chunk, not the length.
 
@@ -20,18 +22,54 @@ import numpy as np
 from . import mfcc
 from .errors import S2AGInputError
 from .text import Vocab, as_timed_word, words_in_window, words_to_frames
+from .timing import FPS, N_POSES, N_SEED, SAMPLE_RATE, window_samples
 
-FPS = 15
-SAMPLE_RATE = 16000
-N_POSES = 34
-N_SEED = 4
-STRIDE_FRAMES = 30
-UNIT_S = N_POSES / FPS                           # 2.2667 s
-STRIDE_S = STRIDE_FRAMES / FPS                   # 2.0 s
-WINDOW_SAMPLES = int(N_POSES / FPS * SAMPLE_RATE)  # 36266: the reference truncates
-BLEND_PREV = np.array([0.8, 0.6, 0.4, 0.2], np.float32)[:, None]
-BLEND_NEXT = np.array([0.2, 0.4, 0.6, 0.8], np.float32)[:, None]
 CHUNK_WINDOWS = 16
+MAX_SAMPLES = 32     # style samples (takes) in one pass
+
+
+@dataclass(frozen=True)
+class WindowGeometry:
+    """A model's windows: n_poses frames, the first n_seed seeded from the last window."""
+
+    n_poses: int = N_POSES
+    n_seed: int = N_SEED
+
+    @classmethod
+    def of(cls, cfg) -> WindowGeometry:
+        """The geometry of a model config; refused when its MFCC encoder does not fit it."""
+        g = cls(int(cfg.n_poses), int(cfg.n_pre_poses))
+        if not 0 < g.n_seed < g.n_poses:
+            raise S2AGInputError(f"these weights have {g.n_seed} seed frames in windows of "
+                                 f"{g.n_poses}; the seed must be shorter than the window")
+        if cfg.variant != "no_mfcc" and mfcc.frame_count(g.samples) != cfg.mfcc_frames:
+            raise S2AGInputError(
+                f"these weights expect {cfg.mfcc_frames} MFCC frames a window, but their "
+                f"windows of {g.n_poses} poses hold {mfcc.frame_count(g.samples)}; the file "
+                "is inconsistent: re-export it")
+        return g
+
+    @property
+    def stride(self) -> int:
+        return self.n_poses - self.n_seed          # 30 frames
+
+    @property
+    def unit_s(self) -> float:
+        return self.n_poses / FPS                  # 2.2667 s
+
+    @property
+    def stride_s(self) -> float:
+        return self.stride / FPS                   # 2.0 s
+
+    @property
+    def samples(self) -> int:
+        return window_samples(self.n_poses)        # 36266
+
+    def blend(self) -> tuple[np.ndarray, np.ndarray]:
+        """(previous, next) weights of the seed frames' cross-fade: 0.8..0.2, 0.2..0.8."""
+        k = np.arange(1, self.n_seed + 1, dtype=np.float64)
+        n = self.n_seed + 1
+        return ((n - k) / n).astype(np.float32)[:, None], (k / n).astype(np.float32)[:, None]
 
 
 @dataclass(frozen=True)
@@ -42,16 +80,18 @@ class Window:
     audio_start: int
 
 
-def plan_windows(n_samples: int, sr: int = SAMPLE_RATE) -> list[Window]:
+def plan_windows(n_samples: int, sr: int = SAMPLE_RATE,
+                 geometry: WindowGeometry = WindowGeometry()) -> list[Window]:
     """The reference's window schedule for a clip of n_samples."""
     if n_samples <= 0:
         raise S2AGInputError("the speech is empty: there is nothing to animate")
     length = n_samples / sr
-    count = 1 if length < UNIT_S else math.ceil((length - UNIT_S) / STRIDE_S) + 1
+    unit, stride = geometry.unit_s, geometry.stride_s
+    count = 1 if length < unit else math.ceil((length - unit) / stride) + 1
     windows = []
     for k in range(count):
-        start = min(k * STRIDE_S, length)
-        end = min(start + UNIT_S, length)
+        start = min(k * stride, length)
+        end = min(start + unit, length)
         if start < end:
             windows.append(Window(k, start, end, math.floor(start / length * n_samples)))
     return windows
@@ -84,20 +124,23 @@ class Motion:
 
 
 def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window],
-                  variant: str = "s2ag") -> tuple[np.ndarray, np.ndarray]:
+                  variant: str = "s2ag", geometry: WindowGeometry = WindowGeometry()
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 34) word ids and the audio input of each window: (N, 37, 71) MFCC or (N, samples)."""
     # only the words these windows can see, so long speech is not quadratic in its words
     span = words_in_window(words, windows[0].start_s, windows[-1].end_s)
-    text = np.stack([words_to_frames(span, w.start_s, w.end_s, vocab, N_POSES) for w in windows])
+    text = np.stack([words_to_frames(span, w.start_s, w.end_s, vocab, geometry.n_poses)
+                     for w in windows])
     starts = [w.audio_start for w in windows]
+    n = geometry.samples
     if variant == "no_mfcc":
         # each window's own samples, zero-padded past the end (no copy of the whole speech)
-        audio = np.zeros((len(starts), WINDOW_SAMPLES), np.float32)
+        audio = np.zeros((len(starts), n), np.float32)
         for row, s in zip(audio, starts):
-            piece = wav16k[s:s + WINDOW_SAMPLES]
+            piece = wav16k[s:s + n]
             row[:len(piece)] = piece
     else:
-        audio = mfcc.window_features(wav16k, starts, WINDOW_SAMPLES)
+        audio = mfcc.window_features(wav16k, starts, n)
     return text, audio.astype(np.float32)
 
 
@@ -108,17 +151,19 @@ def style_noise(style: Style, n_samples: int, n_windows: int) -> np.ndarray:
     return (eps * style.variation).astype(np.float32)
 
 
-def seed_frames(mean_dir_vec: np.ndarray, n_samples: int, seed_pose=None) -> np.ndarray:
+def seed_frames(mean_dir_vec: np.ndarray, n_samples: int, seed_pose=None,
+                geometry: WindowGeometry = WindowGeometry()) -> np.ndarray:
     """Window 0's (K, 34, 28) input: a given pose (bit 1) or the mean pose (zeros, bit 0)."""
-    seq = np.zeros((n_samples, N_POSES, 28), np.float32)
+    n_seed = geometry.n_seed
+    seq = np.zeros((n_samples, geometry.n_poses, 28), np.float32)
     if seed_pose is not None:
         pose = np.asarray(seed_pose, np.float32)
-        if pose.size not in (27, N_SEED * 27) or not np.all(np.isfinite(pose)):
-            raise S2AGInputError("the seed pose must be 1 or 4 frames of 27 finite direction "
-                                 f"values; got {pose.size} values")
+        if pose.size not in (27, n_seed * 27) or not np.all(np.isfinite(pose)):
+            raise S2AGInputError(f"the seed pose must be 1 or {n_seed} frames of 27 finite "
+                                 f"direction values; got {pose.size} values")
         pose = pose.reshape(-1, 27)
-        seq[:, :N_SEED, :27] = np.broadcast_to(pose, (N_SEED, 27)) - mean_dir_vec
-        seq[:, :N_SEED, 27] = 1.0
+        seq[:, :n_seed, :27] = np.broadcast_to(pose, (n_seed, 27)) - mean_dir_vec
+        seq[:, :n_seed, 27] = 1.0
     return seq
 
 
@@ -133,26 +178,32 @@ def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np
     style = style or Style()
     if n_samples < 1:
         raise S2AGInputError(f"the number of style samples must be at least 1, got {n_samples}")
+    if n_samples > MAX_SAMPLES:
+        raise S2AGInputError(f"at most {MAX_SAMPLES} style samples are made in one pass, "
+                             f"got {n_samples}")
+    geometry = WindowGeometry.of(engine.cfg)
+    n_seed = geometry.n_seed
     wav16k = np.asarray(wav16k, np.float32)
     words = [as_timed_word(w) for w in words]
-    windows = plan_windows(len(wav16k))
+    windows = plan_windows(len(wav16k), geometry=geometry)
     mean = np.asarray(mean_dir_vec, np.float32).reshape(27)
     z_mu, z_log_var = _style_distribution(engine, style, n_samples)
     eps = style_noise(style, n_samples, len(windows))
-    seq = seed_frames(mean, n_samples, seed_pose)
-    out = np.empty((n_samples, STRIDE_FRAMES * len(windows) + N_SEED, 27), np.float32)
+    seq = seed_frames(mean, n_samples, seed_pose, geometry)
+    out = np.empty((n_samples, geometry.stride * len(windows) + n_seed, 27), np.float32)
     for c0 in range(0, len(windows), CHUNK_WINDOWS):
         chunk = windows[c0:c0 + CHUNK_WINDOWS]
-        prepared = engine.prepare(*window_inputs(wav16k, words, vocab, chunk, engine.cfg.variant))
+        prepared = engine.prepare(*window_inputs(wav16k, words, vocab, chunk,
+                                                 engine.cfg.variant, geometry))
         for j, w in enumerate(chunk):
             if cancelled is not None and cancelled():
                 return None
             z = z_mu + eps[w.index] * np.exp(0.5 * z_log_var)
             raw = engine.decode(seq, prepared[j:j + 1], z)
-            place_window(out, raw, w.index)
+            place_window(out, raw, w.index, geometry)
             seq = np.zeros_like(seq)
-            seq[:, :N_SEED, :27] = raw[:, -N_SEED:]  # raw, before blending
-            seq[:, :N_SEED, 27] = 1.0
+            seq[:, :n_seed, :27] = raw[:, -n_seed:]  # raw, before blending
+            seq[:, :n_seed, 27] = 1.0
             if progress is not None:
                 progress(w.index + 1, len(windows))
     audio_frames = math.ceil(len(wav16k) / SAMPLE_RATE * FPS)
@@ -173,11 +224,13 @@ def _style_distribution(engine, style: Style, n_samples: int):
     return mu, log_var
 
 
-def place_window(out: np.ndarray, raw: np.ndarray, k: int) -> None:
+def place_window(out: np.ndarray, raw: np.ndarray, k: int,
+                 geometry: WindowGeometry = WindowGeometry()) -> None:
     """Write window k at frame 30k, cross-fading its first 4 frames with what is there."""
-    at = STRIDE_FRAMES * k
+    at, n_seed, n = geometry.stride * k, geometry.n_seed, geometry.n_poses
     if k == 0:
-        out[:, :N_POSES] = raw
+        out[:, :n] = raw
         return
-    out[:, at:at + N_SEED] = out[:, at:at + N_SEED] * BLEND_PREV + raw[:, :N_SEED] * BLEND_NEXT
-    out[:, at + N_SEED:at + N_POSES] = raw[:, N_SEED:]
+    prev, new = geometry.blend()
+    out[:, at:at + n_seed] = out[:, at:at + n_seed] * prev + raw[:, :n_seed] * new
+    out[:, at + n_seed:at + n] = raw[:, n_seed:]

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import retarget, skeleton
 from .errors import S2AGInputError
-from .synthesis import FPS as MODEL_FPS
+from .timing import FPS as MODEL_FPS
 
 RETARGET_FRAMES = 20_000   # scene frames of all takes solved in one vectorised pass
 MAX_BLEND_S = 10.0

@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-TED_FPS = 15
-N_POSES, STRIDE, SR = 34, 10, 16000
-WINDOW_SAMPLES = int(N_POSES / TED_FPS * SR)  # 36266
+from model_runtime.timing import FPS, N_POSES, WINDOW_SAMPLES
+
+STRIDE = 10
 MSGPACK_ARRAY = "__ndarray__"
 
 
@@ -124,7 +124,7 @@ class TedLmdb:
         self.env.close()
 
 
-def resample_poses(poses: np.ndarray, duration_s: float, fps: int = TED_FPS) -> np.ndarray:
+def resample_poses(poses: np.ndarray, duration_s: float, fps: int = FPS) -> np.ndarray:
     """The reference's resampling: linear interpolation at n / (duration * fps) steps."""
     n = len(poses)
     expected = duration_s * fps
@@ -175,7 +175,7 @@ def clip_windows(clip: dict, mean_pose: np.ndarray) -> tuple[dict, dict]:
     starts, audio_starts = [], []
     for i in range(max(math.floor((len(skel) - N_POSES) / STRIDE) + 1, 0)):
         a = i * STRIDE
-        t0, t1 = s_t + a / TED_FPS, s_t + (a + N_POSES) / TED_FPS
+        t0, t1 = s_t + a / FPS, s_t + (a + N_POSES) / FPS
         if len(words_in_window(words, t0, t1)) < 2:
             dropped["words"] = dropped.get("words", 0) + 1
             continue
@@ -246,8 +246,8 @@ def convert(lmdb_dirs: dict, out, deserialize=None, max_videos=None, use_referen
                 continue
             uid, st = len(records), np.array(cut["starts"])
             words = [(t, a, b) for w, a, b in cut["words"] for t in tokenize(w)]
-            rows = [words_to_frames(words, cut["start_s"] + a / TED_FPS,
-                                    cut["start_s"] + (a + N_POSES) / TED_FPS, vocab, N_POSES)
+            rows = [words_to_frames(words, cut["start_s"] + a / FPS,
+                                    cut["start_s"] + (a + N_POSES) / FPS, vocab, N_POSES)
                     for a in st]
             target = np.stack([cut["dir_vec"][a:a + N_POSES] for a in st]) - mean
             w = {"n": len(st), "target": target.astype(np.float32),

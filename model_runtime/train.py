@@ -36,9 +36,10 @@ import numpy as np
 import torch
 
 from .config import VARIANTS, preset
-from .corpus.store import WINDOW_SAMPLES, Corpus
+from .corpus.store import Corpus
 from .errors import S2AGInputError
-from .synthesis import STRIDE_FRAMES as SYNTHESIS_STRIDE
+from .timing import STRIDE_FRAMES as SYNTHESIS_STRIDE
+from .timing import WINDOW_SAMPLES
 from .model_torch import canonical_tensors, load_tensors
 from .training_step import Batch, LossWeights, S2AGTrainer, huber
 from .weights import ModelBundle, read_safetensors, save_bundle, write_safetensors

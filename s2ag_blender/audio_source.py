@@ -16,6 +16,7 @@ import numpy as np
 
 from ..model_runtime import audio
 from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.timing import SAMPLE_RATE
 
 try:
     import aud
@@ -31,7 +32,7 @@ class Speech:
 
     @property
     def duration_s(self) -> float:
-        return len(self.samples) / audio.TARGET_RATE
+        return len(self.samples) / SAMPLE_RATE
 
 
 def scene_fps(scene) -> float:

@@ -30,8 +30,10 @@ import bpy
 from ..model_runtime import batch, bvh, take_keys
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
-from ..model_runtime.synthesis import FPS as MODEL_FPS
+from ..model_runtime.synthesis import MAX_SAMPLES
+from ..model_runtime.timing import FPS as MODEL_FPS
 from ..model_runtime.take_keys import MAX_BLEND_S
 from . import audio_source, mannequin, pipeline, preview, rig, weights_cache
 
@@ -57,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Animate a rig with S2AG co-speech gestures from speech and its text, "
                     "without a screen.",
         epilog="Inputs: --audio + --text (one pair), --input-folder (audio and text files "
-               "with the same name: a.wav + a.txt/.srt/.vtt/.json), or --manifest (CSV with "
+               f"with the same name: a.wav + a{'/'.join(TEXT_SUFFIXES)}), or --manifest (CSV with "
                "columns audio,text[,name] or a JSON list of {\"audio\", \"text\", \"name\"}; "
                "paths relative to the manifest, inside its folder). --demo uses the bundled "
                "speech.\nOutputs go to --out as <name>.blend, <name>.bvh (the generated "
@@ -68,8 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
                "finished pairs are kept).")
     src = ap.add_argument_group("inputs")
     src.add_argument("--audio", type=Path, help="a speech file (WAV, FLAC, OGG, MP3...)")
-    src.add_argument("--text", type=Path, help="its text: .txt (aligned automatically), "
-                     ".srt/.vtt subtitles or a Whisper-style word-timing .json")
+    src.add_argument("--text", type=Path, help=f"its text: {described_formats()}; untimed "
+                     "text is aligned automatically")
     src.add_argument("--input-folder", type=Path, help="a folder of audio/text pairs")
     src.add_argument("--manifest", type=Path, help="a CSV or JSON list of pairs")
     src.add_argument("--demo", action="store_true",
@@ -195,8 +197,8 @@ def check_options(args) -> Options:
     if args.out is None:
         raise UsageError("--out is required: the folder the outputs go to")
     out_dir = batch.check_output_folder(args.out)
-    if not 1 <= args.samples <= 32:
-        raise UsageError(f"--samples must be 1-32; got {args.samples}")
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        raise UsageError(f"--samples must be 1-{MAX_SAMPLES}; got {args.samples}")
     if not 0 <= args.sample < args.samples:
         raise UsageError(f"--sample must be 0-{args.samples - 1} (one of the --samples takes)")
     if not 1 <= args.side_by_side <= args.samples:

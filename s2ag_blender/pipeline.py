@@ -21,6 +21,7 @@ from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
 from ..model_runtime.generate import Request, generate
 from ..model_runtime.synthesis import Motion, Style
+from ..model_runtime.timing import SAMPLE_RATE
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
 
 
@@ -136,7 +137,7 @@ def prepare(context, saving: bool = False) -> Job:
                                   len({b for b in mapping.values() if b}), saving)
     if note := memory_budget.check(need, speech.duration_s, rate, k):
         warnings = [*warnings, note]
-    request = Request(speech=speech.samples, sample_rate=16000, n_samples=k, style=style,
+    request = Request(speech=speech.samples, sample_rate=SAMPLE_RATE, n_samples=k, style=style,
                       seed_pose=seed, **track.request_fields())
     return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=settings.engine,
                obj_name=obj.name, probed=probed, mapping=mapping, frame=frame,

@@ -12,10 +12,11 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
+from ..model_runtime.subtitles import described_formats
+from ..model_runtime.synthesis import MAX_SAMPLES
 from ..model_runtime.take_keys import MAX_BLEND_S
 from . import takes, weights_cache
 
-MAX_SAMPLES = 32
 
 # Blender keeps no reference to the strings an items callback returns: without this list
 # the picker shows garbage once Python frees them.
@@ -79,8 +80,8 @@ class S2AG_Settings(bpy.types.PropertyGroup):
     text_source: EnumProperty(
         name="Text", default='STRIPS',
         items=(('STRIPS', "Text Strips", "The scene's text strips, timed as they lie"),
-               ('FILE', "File", "A transcript (.txt), subtitles (.srt, .vtt) or word timings "
-                "(.json as Whisper writes it); untimed text is aligned automatically"),
+               ('FILE', "File", f"{described_formats().capitalize()}; untimed text is "
+                "aligned automatically"),
                ('TEXT_BLOCK', "Text Block", "A text in the Text Editor (plain, SRT or VTT)")))
     text_channel: IntProperty(name="Channel", min=0, max=128, default=0,
                               description="Only text strips in this channel (0: all channels)")

@@ -54,5 +54,5 @@ def gather(scene, settings, speech_start_frame: int) -> subtitles.TextTrack:
     path = bpy.path.abspath(settings.text_file)
     if not settings.text_file:
         raise S2AGInputError("there is no text: no transcript or subtitle file is chosen; pick "
-                             "a .txt, .srt, .vtt or word-timing .json file in the S2AG panel")
+                             f"{subtitles.described_formats()} in the S2AG panel")
     return subtitles.read_text_file(path)

@@ -10,7 +10,8 @@ import pytest
 from model_runtime import mfcc
 from model_runtime.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
                                   speech_sources, tts)
-from model_runtime.corpus.store import WINDOW_SAMPLES, Corpus
+from model_runtime.corpus.store import Corpus
+from model_runtime.timing import WINDOW_SAMPLES
 from model_runtime.errors import S2AGInputError
 from model_runtime.text import tokenize
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from model_runtime import mfcc, synthesis
+from model_runtime import mfcc, timing
 from model_runtime.config import preset
 from model_runtime.errors import S2AGInputError
 from model_runtime.evaluation import baselines, fgd, generation, metrics, speech_onsets
@@ -197,7 +197,7 @@ def _utterance(rng, uid, n_windows, split):
         "words": np.stack([words_to_frames([tuple(w) for w in words], s / FPS, (s + 34) / FPS,
                                            vocab, 34) for s in starts]),
         "mfcc": mfcc.window_features(wav, [round(s * RATE / FPS) for s in starts],
-                                     synthesis.WINDOW_SAMPLES),
+                                     timing.WINDOW_SAMPLES),
     }
 
 
@@ -224,8 +224,8 @@ def write_store_corpus(root, utterances):
                        ("utt_frames", len(u["dir_vec"]))):
             utt[key].append(v)
         pcm = np.round(u["wav"] * 32767).astype(np.int16)
-        waves += [pcm, np.zeros(synthesis.WINDOW_SAMPLES, np.int16)]
-        n_wave += len(pcm) + synthesis.WINDOW_SAMPLES
+        waves += [pcm, np.zeros(timing.WINDOW_SAMPLES, np.int16)]
+        n_wave += len(pcm) + timing.WINDOW_SAMPLES
         dirs.append(u["dir_vec"])
         n_frames += len(u["dir_vec"])
     arrays = {k: np.concatenate(v) for k, v in win.items()}
@@ -235,7 +235,7 @@ def write_store_corpus(root, utterances):
     np.savez(root / "shard_000.npz", **arrays)
     manifest = {"format": "s2ag-corpus", "version": 1, "fps": FPS, "n_poses": 34,
                 "n_pre_poses": 4, "stride": 10, "sample_rate": RATE,
-                "window_samples": synthesis.WINDOW_SAMPLES, "splits": SPLITS, "vocab": VOCAB,
+                "window_samples": timing.WINDOW_SAMPLES, "splits": SPLITS, "vocab": VOCAB,
                 "speakers": ["actor/a", "actor/b", "actor/c"],
                 "mean_dir_vec": [float(v) for v in TED_MEAN_DIR_VEC],
                 "shards": [{"file": "shard_000.npz", "windows": len(arrays["split"]),
@@ -273,9 +273,9 @@ def test_loader_reads_windows_waves_and_utterances(tiny_corpus):
     assert len(test) == 11 and test.mfcc.shape == (11, 37, 71)
     assert test.utterance_ids == [3, 4]
     waves = test.wave_windows([0, 7])
-    assert waves.shape == (2, synthesis.WINDOW_SAMPLES)
+    assert waves.shape == (2, timing.WINDOW_SAMPLES)
     clip = test.utterance_clip(3)
-    np.testing.assert_allclose(waves[0], clip["wav16k"][:synthesis.WINDOW_SAMPLES], atol=1e-4)
+    np.testing.assert_allclose(waves[0], clip["wav16k"][:timing.WINDOW_SAMPLES], atol=1e-4)
     np.testing.assert_allclose(clip["dir_vec"][10:44], test.dir_vec[1], atol=1e-6)
     with pytest.raises(S2AGInputError, match="no split 'nope'"):
         load_split(tiny_corpus, "nope")

@@ -178,3 +178,20 @@ def test_bad_word_entries_are_errors_that_name_the_word():
 def test_word_timings_nested_too_deeply_are_refused_with_a_message():
     with pytest.raises(S2AGInputError, match="nested too deeply"):
         subtitles.parse_word_json("[" * 100_000 + "]" * 100_000)
+
+
+def test_one_list_of_text_formats_serves_dispatch_pairing_and_messages():
+    from model_runtime import batch
+    described = subtitles.described_formats()
+    assert all(s in described for s in subtitles.TEXT_FORMATS)
+    assert batch.TEXT_SUFFIXES is subtitles.TEXT_SUFFIXES
+    samples = {"a transcript": "hello there", "subtitles": "1\n00:00:00,000 --> 00:00:01,000\n"
+               "hello there\n", "word timings": '[{"word": "hello", "start": 0, "end": 0.4}]'}
+    for suffix, kind in subtitles.TEXT_FORMATS.items():
+        content = samples[kind]
+        if suffix == ".vtt":
+            content = "WEBVTT\n\n00:00.000 --> 00:01.000\nhello there\n"
+        track = subtitles.parse_text_source(content, "clip" + suffix)
+        shape = {"a transcript": track.text, "subtitles": track.lines,
+                 "word timings": track.words}[kind]
+        assert shape, suffix

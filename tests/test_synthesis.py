@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from model_runtime import backend, synthesis
+from model_runtime import backend, synthesis, timing
 from model_runtime.config import preset
 from model_runtime.errors import S2AGInputError
 from model_runtime.model_torch import PoseGenerator, canonical_tensors
@@ -52,7 +52,7 @@ def test_window_plan_matches_reference(long_ref):
         assert w.start_s == pytest.approx(want["start_time"], abs=1e-12)
         assert w.end_s == pytest.approx(want["end_time"], abs=1e-12)
         assert w.audio_start == want["audio_start"]
-    assert synthesis.WINDOW_SAMPLES == meta["constants"]["audio_sample_length"]
+    assert timing.WINDOW_SAMPLES == meta["constants"]["audio_sample_length"]
 
 
 @pytest.mark.parametrize("variant,outputs,blended,audio_key", [
@@ -167,3 +167,24 @@ def test_backend_choice():
     assert backend.engine_name("numpy") == "numpy"
     with pytest.raises(S2AGInputError, match="unknown engine"):
         backend.engine_name("jax")
+
+
+def test_the_window_length_comes_from_the_model():
+    """Weights with 40-frame windows and 6 seed frames synthesise windows of their own size;
+    weights whose MFCC encoder does not fit their window are refused with a clear message."""
+    from model_runtime import mfcc
+    torch.manual_seed(1)
+    frames = mfcc.frame_count(timing.window_samples(40))
+    cfg = preset("compact", n_words=30, n_speakers=2, n_poses=40, n_pre_poses=6,
+                 mfcc_frames=frames)
+    engine = backend.NumpyEngine(cfg, canonical_tensors(PoseGenerator(cfg).eval()))
+    vocab = Vocab.from_words([f"w{i}" for i in range(20)])
+    motion = synthesize(engine, _speech(7.0), _words(seconds=7.0), vocab, TED_MEAN_DIR_VEC)
+    windows = synthesis.plan_windows(7 * 16000, geometry=synthesis.WindowGeometry(40, 6))
+    assert motion.n_windows == len(windows) == 3           # every 34 frames (2.27 s)
+    assert motion.dir_vec.shape == (1, 34 * 3 + 6, 27)
+    assert np.isfinite(motion.dir_vec).all()
+    with pytest.raises(S2AGInputError, match="MFCC frames a window"):
+        synthesis.WindowGeometry.of(cfg.replace(mfcc_frames=71))
+    with pytest.raises(S2AGInputError, match="seed must be shorter"):
+        synthesis.WindowGeometry.of(cfg.replace(n_pre_poses=40))

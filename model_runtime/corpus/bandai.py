@@ -19,7 +19,6 @@ from ..bvh import Bvh, bvh_forward_kinematics, read_bvh
 from ..errors import S2AGInputError
 from ..skeleton import BONES
 
-FPS = 15
 # TED joint -> BVH joint; joint 3 (head top) is made up from the Head's rotation.
 TED_SOURCE_JOINTS = ("Chest", "Neck", "Head", None, "UpperArm_L", "LowerArm_L", "Hand_L",
                      "UpperArm_R", "LowerArm_R", "Hand_R")

@@ -51,6 +51,8 @@ from .. import mfcc
 from ..errors import S2AGInputError
 from ..skeleton import convention, spine_lean_ok
 from ..text import Vocab, tokenize, words_to_frames
+from ..timing import FPS, N_POSES, WINDOW_SAMPLES
+from ..timing import SAMPLE_RATE as SR
 from . import bandai, compose, pauses, prosody, speech_sources, store, texts, tts
 
 DEFAULT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -65,7 +67,7 @@ HELDOUT_ACTORS = ("d2-hdrB",)
 HELDOUT_VARIANTS = ("f4", "m6", "grandma", "paul")
 HELDOUT_ACCENTS = ("en-029",)
 HELDOUT_REAL_SPEAKERS = ("librivox",)
-N_POSES, STRIDE, FPS, SR = 34, 10, 15, 16000
+STRIDE = 10   # frames between training windows (the reference's)
 LICENCE = ("CC BY-NC 4.0: the motion is Bandai-Namco-Research-Motiondataset (c) 2022 Bandai "
            "Namco Research Inc., non-commercial; speech: public-domain LibriVox/LJSpeech "
            "recordings and espeak-ng output of public-domain (CC0) text")
@@ -200,7 +202,7 @@ def windows_of(item: dict) -> dict:
     target = np.stack([dir_vec[s:s + N_POSES] for s in keep]) - _MEAN
     return {"n": len(keep), "target": target.astype(np.float32),
             "words": np.stack(word_rows).astype(np.int32),
-            "mfcc": mfcc.window_features(wav, wave_starts, store.WINDOW_SAMPLES),
+            "mfcc": mfcc.window_features(wav, wave_starts, WINDOW_SAMPLES),
             "wave_start": wave_starts, "start_frame": np.array(keep)}
 
 
@@ -359,8 +361,8 @@ class _ShardWriter:
                        ("utt_samples", len(u["wav"])), ("utt_frame_start", self.n_frames),
                        ("utt_frames", len(u["dir_vec"]))):
             self.utt[key].append(v)
-        self.wave += [u["wav"], np.zeros(store.WINDOW_SAMPLES, np.int16)]
-        self.n_wave += len(u["wav"]) + store.WINDOW_SAMPLES
+        self.wave += [u["wav"], np.zeros(WINDOW_SAMPLES, np.int16)]
+        self.n_wave += len(u["wav"]) + WINDOW_SAMPLES
         self.dirs.append(u["dir_vec"])
         self.n_frames += len(u["dir_vec"])
         self.count += n
@@ -431,7 +433,7 @@ def _manifest(ctx: dict, t_start: float) -> dict:
         "input_sha256": input_hash(ctx["data"], ctx["bvh_dir"], ctx["minutes"], ctx["seed"]),
         "corpus_sha256": h.hexdigest(), "licence": LICENCE,
         "fps": FPS, "n_poses": N_POSES, "n_pre_poses": 4, "stride": STRIDE,
-        "sample_rate": SR, "window_samples": store.WINDOW_SAMPLES,
+        "sample_rate": SR, "window_samples": WINDOW_SAMPLES,
         "splits": list(SPLITS),
         "split_rules": {"heldout_actors": list(HELDOUT_ACTORS),
                         "heldout_voice_variants": list(HELDOUT_VARIANTS),

@@ -22,6 +22,7 @@ import numpy as np
 from .. import align, audio
 from ..errors import S2AGInputError
 from ..text import TimedWord, read_transcript, tokenize
+from ..timing import SAMPLE_RATE
 
 # Fast read speech is about 4-5 words (6-7 syllables) a second; far more cannot be the text
 # of this audio. Far fewer means most of the audio is not in the transcript.
@@ -66,7 +67,7 @@ def _timings(path: Path, tokens: list[str]) -> list | None:
 
 def check_fits(words_or_tokens, wav16k: np.ndarray, source: str) -> None:
     """Reject a transcript that cannot be the text of this audio."""
-    duration = len(wav16k) / 16000
+    duration = len(wav16k) / SAMPLE_RATE
     speech = align.speech_segments(wav16k)
     speech_s = sum(e - s for s, e in speech) or duration
     tokens = [getattr(w, "word", w) for w in words_or_tokens]
@@ -114,7 +115,7 @@ def tempo_variant(clip: RealClip, tempo: float, semitones: float = 0.0) -> RealC
         _write_wav16(src, clip.wav16k)
         cmd = ["sox", str(src), str(dst), "tempo", "-s", f"{tempo:g}"]
         if semitones:
-            cmd += ["pitch", f"{100 * semitones:g}", "rate", "16000"]
+            cmd += ["pitch", f"{100 * semitones:g}", "rate", str(SAMPLE_RATE)]
         try:
             subprocess.run(cmd, check=True, capture_output=True, timeout=60)
         except (OSError, subprocess.SubprocessError) as exc:
@@ -131,5 +132,5 @@ def _write_wav16(path: Path, wav16k: np.ndarray) -> None:
     with wave.open(str(path), "wb") as w:
         w.setnchannels(1)
         w.setsampwidth(2)
-        w.setframerate(16000)
+        w.setframerate(SAMPLE_RATE)
         w.writeframes(pcm.tobytes())

@@ -32,7 +32,6 @@ from ..errors import S2AGInputError
 
 FORMAT = "s2ag-corpus"
 VERSION = 1
-WINDOW_SAMPLES = 36266
 WINDOW_KEYS = ("target", "seed", "words", "mfcc", "wave_start", "speaker", "style", "voice",
                "utterance", "start_frame", "split")
 

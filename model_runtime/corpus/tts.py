@@ -26,6 +26,7 @@ import numpy as np
 from .. import align, audio
 from ..errors import S2AGInputError
 from ..text import TimedWord, tokenize
+from ..timing import SAMPLE_RATE
 
 # Accents (espeak-ng language voices; "en" is British English, the library does not accept
 # the alias "en-gb" with a variant) and voice variants ("!v" files) used for the corpus.
@@ -138,7 +139,7 @@ def _token_spans(text: str) -> list[tuple[str, int]]:
 
 
 def _frame_db(wav16k: np.ndarray) -> np.ndarray:
-    levels = align.frame_levels_db(wav16k, 16000)
+    levels = align.frame_levels_db(wav16k, SAMPLE_RATE)
     return levels - levels.max()
 
 
@@ -156,7 +157,7 @@ def words_from_events(text: str, events: list, rate: int, wav16k: np.ndarray) ->
     tokens = _token_spans(text)
     words = [(pos - 1, sample / rate) for kind, pos, sample in events if kind == _EVENT_WORD]
     stops = sorted({sample / rate for kind, _, sample in events if kind == _EVENT_END})
-    duration = len(wav16k) / 16000
+    duration = len(wav16k) / SAMPLE_RATE
     voiced = _frame_db(wav16k) > _SILENCE_DB
     timed = []
     for tok, offset in tokens:

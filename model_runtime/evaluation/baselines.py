@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import mfcc as mfcc_mod
-from .. import synthesis
+from .. import synthesis, timing
 from ..errors import S2AGInputError
 
 N_COEFFS = 14
@@ -81,15 +81,15 @@ class NearestNeighbour:
         """(frames, 27) absolute directions for a whole utterance, window by window."""
         windows = synthesis.plan_windows(len(wav16k))
         feats = mfcc_mod.window_features(wav16k, [w.audio_start for w in windows],
-                                         synthesis.WINDOW_SAMPLES)
+                                         timing.WINDOW_SAMPLES)
         motion = join_windows(self.predict(feats))
-        return motion[:int(np.ceil(len(wav16k) / synthesis.SAMPLE_RATE * synthesis.FPS))]
+        return motion[:int(np.ceil(len(wav16k) / timing.SAMPLE_RATE * timing.FPS))]
 
 
 def join_windows(windows: np.ndarray) -> np.ndarray:
     """(n, 34, 27) windows 30 frames apart -> (30 n + 4, 27), overlaps cross-faded as
     synthesis does (out = prev * (4 - j) / 5 + new * (j + 1) / 5)."""
-    out = np.zeros((synthesis.STRIDE_FRAMES * len(windows) + synthesis.N_SEED,
+    out = np.zeros((timing.STRIDE_FRAMES * len(windows) + timing.N_SEED,
                     windows.shape[2]), np.float32)
     for k, window in enumerate(windows):
         synthesis.place_window(out[None], window[None], k)

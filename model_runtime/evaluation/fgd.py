@@ -43,7 +43,7 @@ from torch import nn
 
 from ..errors import S2AGInputError
 from ..skeleton import POSE_DIM, dir_vec_to_pose, pose_to_dir_vec
-from ..synthesis import N_POSES
+from ..timing import N_POSES
 from ..weights import read_safetensors, write_safetensors
 
 FORMAT_NAME = "s2ag-fgd-net"

@@ -25,11 +25,11 @@ from .. import synthesis
 from ..backend import load_engine
 from ..errors import S2AGInputError
 from ..synthesis import Style
+from ..timing import N_SEED
 from ..text import Vocab
 from ..weights import load_bundle
 from .data import EvalData
 
-N_SEED = synthesis.N_SEED
 BATCH = 256
 
 

@@ -53,19 +53,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import synthesis
+from .. import synthesis, timing
 from ..errors import S2AGInputError
 from ..text import TimedWord
 from . import metrics, speech_onsets
 
-FPS = synthesis.FPS
-SR = synthesis.SAMPLE_RATE
+FPS = timing.FPS
+SR = timing.SAMPLE_RATE
 WRISTS = metrics.WRIST_JOINTS
 SHOULDERS = (4, 7)
 NECK, HEAD_TOP = 1, 3
 PAUSE_S = 1.5
 PAUSE_SETTLE_S = 0.4
-STRIDE_FRAMES = synthesis.STRIDE_FRAMES
+STRIDE_FRAMES = timing.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
 DEFAULT_SPEECH = Path(__file__).resolve().parents[3] / "shared" / "data" / "speech"
@@ -264,7 +264,7 @@ def _join_frames(n: int) -> np.ndarray:
     """Jerk indices (third differences) that touch a window join's cross-fade."""
     hit = np.zeros(max(n - 3, 0), bool)
     for at in range(STRIDE_FRAMES, n, STRIDE_FRAMES):
-        hit[max(at - 3, 0):at + synthesis.N_SEED] = True
+        hit[max(at - 3, 0):at + timing.N_SEED] = True
     return hit
 
 

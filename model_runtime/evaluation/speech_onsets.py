@@ -24,9 +24,9 @@ import math
 
 import numpy as np
 
-from .. import mfcc
+from .. import mfcc, timing
 
-SAMPLE_RATE = mfcc.SAMPLE_RATE
+SAMPLE_RATE = timing.SAMPLE_RATE
 HOP = mfcc.HOP_LENGTH
 N_FFT = mfcc.N_FFT
 _ENVELOPE_SHIFT = 1 + N_FFT // (2 * HOP)
