@@ -152,7 +152,7 @@ def synthesis_table(repeats: int, reference: str | None = None):
 def training_table(batch: int = 128, steps: int = 3):
     import torch
 
-    from model_runtime.training_step import Batch, S2AGTrainer
+    from model_runtime.training.step import Batch, S2AGTrainer
     print(f"\nOne training step (generator + discriminator, batch {batch}, CPU, "
           f"{torch.get_num_threads()} threads)")
     print(f"{'preset':8} {'s/step':>8} {'windows/s':>10}")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from model_runtime import mfcc
-from model_runtime.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
+from model_runtime.training.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
                                   speech_sources, tts)
-from model_runtime.corpus.store import Corpus
+from model_runtime.training.corpus.store import Corpus
 from model_runtime.timing import WINDOW_SAMPLES
 from model_runtime.errors import S2AGInputError
 from model_runtime.text import tokenize
@@ -297,7 +297,7 @@ def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, c
     """The evaluation of the gesture figures, end to end: the bundled weights and the
     rule-based baseline on the speech of a folder (its bad files named and skipped) and on
     the corpus' held-out voices, the jerk against the corpus' own motion."""
-    from model_runtime.evaluation import gesture_figures
+    from model_runtime.training.evaluation import gesture_figures
     from model_runtime.generate import DEFAULT_WEIGHTS
 
     out = tmp_path / "figures"

@@ -11,9 +11,9 @@ import scipy.linalg
 from model_runtime import mfcc, timing
 from model_runtime.config import preset
 from model_runtime.errors import S2AGInputError
-from model_runtime.evaluation import baselines, fgd, generation, metrics, speech_onsets
-from model_runtime.evaluation.data import load_split
-from model_runtime.evaluation.evaluate import main as evaluate_main
+from model_runtime.training.evaluation import baselines, fgd, generation, metrics, speech_onsets
+from model_runtime.training.evaluation.data import load_split
+from model_runtime.training.evaluation.evaluate import main as evaluate_main
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE, convention
 from model_runtime.text import Vocab, words_to_frames
 from model_runtime.weights import ModelBundle, save_bundle

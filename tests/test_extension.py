@@ -108,9 +108,12 @@ def test_built_zip_holds_the_package_and_nothing_else(built_zip, blender_ext, va
     assert "model_runtime/assets/speech/austen_0870.wav" in names
     weights = REPO / "model_runtime" / "weights" / "s2ag_compact.safetensors"
     assert not weights.exists() or "model_runtime/weights/s2ag_compact.safetensors" in names
-    assert not any(n.startswith(("model_runtime/corpus/", "model_runtime/evaluation/"))
-                   or n in ("model_runtime/train.py", "model_runtime/training_step.py")
-                   for n in names)
+    # What ships is exactly the inference runtime: every module but the training wing.
+    runtime = {p.relative_to(REPO).as_posix() for p in (REPO / "model_runtime").rglob("*.py")
+               if "training" not in p.relative_to(REPO / "model_runtime").parts
+               and "__pycache__" not in p.parts}
+    assert {n for n in names if n.startswith("model_runtime/") and n.endswith(".py")} == runtime
+    assert not any(n.startswith("model_runtime/training/") for n in names)
     # The validator also accepts the archive itself.
     proc = _run_ext(blender_ext, "validate", "--valid-tags", valid_tags, built_zip)
     assert proc.returncode == 0, proc.stdout + proc.stderr

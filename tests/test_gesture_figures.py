@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from model_runtime.evaluation import gesture_figures as gf
+from model_runtime.training.evaluation import gesture_figures as gf
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, dir_vec_to_pose
 from model_runtime.text import TimedWord
 

@@ -13,8 +13,8 @@ import msgpack  # noqa: F401  (the repacked layout's values; test dependency fro
 import numpy as np
 import pytest
 
-from model_runtime import ted_lmdb
-from model_runtime.corpus.store import Corpus
+from model_runtime.training import ted_lmdb
+from model_runtime.training.corpus.store import Corpus
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE
 
 

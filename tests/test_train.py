@@ -6,8 +6,8 @@ import csv
 import numpy as np
 import pytest
 
-from model_runtime import train
-from model_runtime.corpus import build
+from model_runtime.training import train
+from model_runtime.training.corpus import build
 from model_runtime.weights import load_bundle
 
 
@@ -121,8 +121,8 @@ def test_previous_windows_finds_the_window_two_seconds_earlier():
 def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
     """Self-seeded rows get the generator's own last 4 frames of the earlier window as seed and
     a target ramping from that seed to the captured motion; other rows keep captured seeds."""
-    from model_runtime.corpus.store import Corpus
-    from model_runtime.training_step import SEED_RAMP
+    from model_runtime.training.corpus.store import Corpus
+    from model_runtime.training.step import SEED_RAMP
     data = train.WindowData(Corpus(corpus_dir), "train", "s2ag")
     idx = np.flatnonzero(data.previous >= 0)[:6]
     assert len(idx) == 6

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import mfcc as mfcc_mod
-from .. import synthesis, timing
-from ..errors import S2AGInputError
+from ... import mfcc as mfcc_mod
+from ... import synthesis, timing
+from ...errors import S2AGInputError
 
 N_COEFFS = 14
 RHYTHM_BINS = 14

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bvh import Bvh, bvh_forward_kinematics, read_bvh
-from ..errors import S2AGInputError
-from ..skeleton import BONES
+from ...bvh import Bvh, bvh_forward_kinematics, read_bvh
+from ...errors import S2AGInputError
+from ...skeleton import BONES
 
 # TED joint -> BVH joint; joint 3 (head top) is made up from the Head's rotation.
 TED_SOURCE_JOINTS = ("Chest", "Neck", "Head", None, "UpperArm_L", "LowerArm_L", "Hand_L",

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import find_peaks
 
-from .. import align
-from ..timing import FPS
-from ..timing import SAMPLE_RATE as SR
+from ... import align
+from ...timing import FPS
+from ...timing import SAMPLE_RATE as SR
 
 HOP = 160  # 10 ms analysis hop, pooled to 15 fps
 PEAK_MIN_GAP_FRAMES = 7  # 0.47 s: the main stresses, about one per phrase part

@@ -24,8 +24,8 @@ from dataclasses import dataclass, replace
 import torch
 from torch.nn import functional as F
 
-from .config import ModelConfig
-from .model_torch import PoseGenerator, build_discriminator
+from ..config import ModelConfig
+from ..model_torch import PoseGenerator, build_discriminator
 
 LOG_EPS = 1e-8
 # the weight of the new window's frames in synthesis' 4-frame cross-fade

@@ -1,11 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Train S2AG on a corpus built by `model_runtime.corpus.build` (or converted from TED).
 
-    python -m model_runtime.train --corpus DIR --preset compact|paper
+    python -m model_runtime.training.train --corpus DIR --preset compact|paper
         --variant s2ag|no_mfcc|no_affective --out DIR [--epochs N] [--batch 128] [--seed 0]
         [--device cpu|cuda] [--resume CKPT] [--max-steps N] [--max-minutes M]
 
-The objective and optimisers are `training_step.S2AGTrainer`'s (the reference's): 500 x
+The objective and optimisers are `training.step.S2AGTrainer`'s (the reference's): 500 x
 Huber + 5 x GAN + 0.1 x KLD + 0.05 x diversity, Adam (0.5, 0.999) at 5e-4 / 1e-4, on the
 corpus's 34-frame windows (4 seed frames, stride 10). Writes into --out:
   train_log.csv          one row per step (losses, seconds)
@@ -35,14 +35,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import VARIANTS, preset
+from ..config import VARIANTS, preset
 from .corpus.store import Corpus
-from .errors import S2AGInputError
-from .timing import STRIDE_FRAMES as SYNTHESIS_STRIDE
-from .timing import WINDOW_SAMPLES
-from .model_torch import canonical_tensors, load_tensors
-from .training_step import Batch, LossWeights, S2AGTrainer, huber
-from .weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
+from ..errors import S2AGInputError
+from ..timing import STRIDE_FRAMES as SYNTHESIS_STRIDE
+from ..timing import WINDOW_SAMPLES
+from ..model_torch import canonical_tensors, load_tensors
+from .step import Batch, LossWeights, S2AGTrainer, huber
+from ..weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
 
 CHECKPOINT_FORMAT = "s2ag-train-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -273,7 +273,7 @@ def validation_huber(trainer: S2AGTrainer, data: WindowData, batch: int = 256) -
 
 
 def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m model_runtime.train",
+    ap = argparse.ArgumentParser(prog="python -m model_runtime.training.train",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--corpus", required=True)
     ap.add_argument("--preset", choices=("compact", "paper"), default="compact")
@@ -341,8 +341,8 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
     loss (mean style, no noise) and, with by="figures", by the gesture-figure targets it
     meets on the shared speech (most targets first, then the lowest Huber); copy the best
     to `final`."""
-    from .model_torch import PoseGenerator
-    from .weights import load_bundle
+    from ..model_torch import PoseGenerator
+    from ..weights import load_bundle
 
     candidates = sorted(out.glob("model*.safetensors"))
     if not candidates:
@@ -493,7 +493,7 @@ def run(args) -> dict:
     bundle_path = Path(args.final) if args.final else out / "model.safetensors"
     summary = {
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": "python -m model_runtime.train " + " ".join(sys.argv[1:]),
+        "command": "python -m model_runtime.training.train " + " ".join(sys.argv[1:]),
         "stop_reason": stop_reason, "steps": step, "epochs": round(step / per_epoch, 3),
         "train_seconds": round(wall, 1), "train_windows": train.n, "val_windows": val.n,
         "val_huber": final_val, "config": cfg.to_dict(), "device": args.device,
@@ -529,7 +529,7 @@ def _log_columns(path: Path) -> tuple:
 
 
 def _snapshot(out: Path, trainer, corpus, vocab, args, wv_info, step, per_epoch, seconds):
-    info = {"command": "python -m model_runtime.train " + " ".join(sys.argv[1:]),
+    info = {"command": "python -m model_runtime.training.train " + " ".join(sys.argv[1:]),
             "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "train_seconds": round(seconds, 1), "steps": step,
             "epochs": round(step / per_epoch, 3), "device": args.device,
@@ -551,7 +551,7 @@ def make_bundle(trainer: S2AGTrainer, corpus: Corpus, vocab: list, summary: dict
     skeleton = dict(m["skeleton"], training_bone_lengths_m=m["bone_lengths_m"],
                     training_motion="Bandai-Namco-Research-Motiondataset (TED 10-joint frame)")
     provenance = {
-        "source": "trained with model_runtime.train", "command": summary["command"],
+        "source": "trained with model_runtime.training.train", "command": summary["command"],
         "date": summary["finished"], "train_seconds": summary["train_seconds"],
         "steps": summary["steps"], "epochs": summary["epochs"], "device": summary["device"],
         "torch": summary["torch"], "seed": summary["seed"], "corpus_sha256": m["corpus_sha256"],

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from .. import mfcc, timing
+from ... import mfcc, timing
 
 SAMPLE_RATE = timing.SAMPLE_RATE
 HOP = mfcc.HOP_LENGTH

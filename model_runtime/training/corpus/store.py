@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic_file import write_atomically
-from ..errors import S2AGInputError
+from ...atomic_file import write_atomically
+from ...errors import S2AGInputError
 
 FORMAT = "s2ag-corpus"
 VERSION = 1

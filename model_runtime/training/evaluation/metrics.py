@@ -37,8 +37,8 @@ from itertools import combinations
 
 import numpy as np
 
-from ..skeleton import TED_BONE_LENGTHS, dir_vec_to_pose
-from ..timing import FPS, N_SEED
+from ...skeleton import TED_BONE_LENGTHS, dir_vec_to_pose
+from ...timing import FPS, N_SEED
 ARM_JOINTS = (5, 6, 8, 9)        # left elbow, left wrist, right elbow, right wrist
 WRIST_JOINTS = (6, 9)
 BEAT_SIGMA_S = 0.3               # BEAT's alignment(0.3, 2)

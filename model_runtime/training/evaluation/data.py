@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..corpus.store import Corpus
-from ..timing import WINDOW_SAMPLES
-from ..errors import S2AGInputError
+from ...timing import WINDOW_SAMPLES
+from ...errors import S2AGInputError
 
 PER_WINDOW = ("target", "words", "mfcc", "wave_start", "speaker", "utterance", "start_frame")
 

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import align, audio
-from ..errors import S2AGInputError
-from ..text import TimedWord, read_transcript, tokenize
-from ..timing import SAMPLE_RATE
+from ... import align, audio
+from ...errors import S2AGInputError
+from ...text import TimedWord, read_transcript, tokenize
+from ...timing import SAMPLE_RATE
 
 # Fast read speech is about 4-5 words (6-7 syllables) a second; far more cannot be the text
 # of this audio. Far fewer means most of the audio is not in the transcript.

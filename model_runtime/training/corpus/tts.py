@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import align, audio
-from ..errors import S2AGInputError
-from ..text import TimedWord, tokenize
-from ..timing import SAMPLE_RATE
+from ... import align, audio
+from ...errors import S2AGInputError
+from ...text import TimedWord, tokenize
+from ...timing import SAMPLE_RATE
 
 # Accents (espeak-ng language voices; "en" is British English, the library does not accept
 # the alias "en-gb" with a variant) and voice variants ("!v" files) used for the corpus.

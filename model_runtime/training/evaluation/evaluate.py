@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Evaluate models on a held-out split and print the table.
 
-    python -m model_runtime.evaluation.evaluate --corpus DIR --model W.safetensors \
+    python -m model_runtime.training.evaluation.evaluate --corpus DIR --model W.safetensors \
         [--model-no-mfcc W] [--model-no-affective W] [--fgd-net F] [--split test_actor] \
         --out DIR
 
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import S2AGInputError
-from ..skeleton import TED_BONE_LENGTHS
+from ...errors import S2AGInputError
+from ...skeleton import TED_BONE_LENGTHS
 from . import baselines, fgd, generation, metrics, report, speech_onsets
 from .data import EvalData, load_split
 
@@ -37,7 +37,7 @@ MODEL_ROWS = (  # option attribute, row name, required variant
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m model_runtime.evaluation.evaluate",
+    p = argparse.ArgumentParser(prog="python -m model_runtime.training.evaluation.evaluate",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--corpus", required=True, help="corpus folder (manifest.json + shards)")
     p.add_argument("--model", required=True, help="the model's .safetensors weights")

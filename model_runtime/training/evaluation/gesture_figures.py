@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Does the motion follow the speech? The gesture figures of ../shared/docs/GESTURE_NOTES.md.
 
-    python -m model_runtime.evaluation.gesture_figures --model W.safetensors [--rules]
+    python -m model_runtime.training.evaluation.gesture_figures --model W.safetensors [--rules]
         [--corpus DIR] [--takes 8] [--styles all] --out DIR
 
 Every figure runs a generator the way the add-on does (`generate.generate` for a network,
@@ -53,9 +53,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import synthesis, timing
-from ..errors import S2AGInputError
-from ..text import TimedWord
+from ... import synthesis, timing
+from ...errors import S2AGInputError
+from ...text import TimedWord
 from . import metrics, speech_onsets
 
 FPS = timing.FPS
@@ -152,7 +152,7 @@ class NetworkGenerator:
     """A bundle through `generate.generate`, as the add-on runs it."""
 
     def __init__(self, bundle, engine=None):
-        from .. import backend
+        from ... import backend
 
         self.bundle = bundle
         self.engine = engine or backend.load_engine(bundle.config, bundle.generator)
@@ -160,7 +160,7 @@ class NetworkGenerator:
         self.windows = True
 
     def __call__(self, wav, words, style: int, seed: int, k: int) -> np.ndarray:
-        from ..generate import Request, generate
+        from ...generate import Request, generate
 
         motion = generate(self.bundle, Request(speech=wav, text=words, n_samples=k,
                                                style=synthesis.Style(speaker=style, seed=seed)),
@@ -454,7 +454,7 @@ def check_targets(fig: dict) -> dict:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m model_runtime.evaluation.gesture_figures",
+    p = argparse.ArgumentParser(prog="python -m model_runtime.training.evaluation.gesture_figures",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--model", action="append", default=[],
                    help="weights to score (NAME=PATH or PATH; repeat for several)")
@@ -470,7 +470,7 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    from ..weights import load_bundle
+    from ...weights import load_bundle
 
     args = parse_args(argv)
     log = lambda m: print(f"[figures] {m}", file=sys.stderr, flush=True)  # noqa: E731

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from ..skeleton import MIRROR_JOINTS, pose_to_dir_vec
+from ...skeleton import MIRROR_JOINTS, pose_to_dir_vec
 from . import gesture_space, prosody
 from .bandai import MotionClip
 

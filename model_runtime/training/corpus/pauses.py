@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import align
-from ..text import TimedWord
-from ..timing import SAMPLE_RATE as SR
+from ... import align
+from ...text import TimedWord
+from ...timing import SAMPLE_RATE as SR
 
 SHARE = 0.6                  # of the pauses that get longer
 EXTRA_S = (0.6, 2.2)         # seconds added to a chosen pause

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import synthesis
-from ..backend import load_engine
-from ..errors import S2AGInputError
-from ..synthesis import Style
-from ..timing import N_SEED
-from ..text import Vocab
-from ..weights import load_bundle
+from ... import synthesis
+from ...backend import load_engine
+from ...errors import S2AGInputError
+from ...synthesis import Style
+from ...timing import N_SEED
+from ...text import Vocab
+from ...weights import load_bundle
 from .data import EvalData
 
 BATCH = 256

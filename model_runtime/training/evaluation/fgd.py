@@ -41,10 +41,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import S2AGInputError
-from ..skeleton import POSE_DIM, dir_vec_to_pose, pose_to_dir_vec
-from ..timing import N_POSES
-from ..weights import read_safetensors, write_safetensors
+from ...errors import S2AGInputError
+from ...skeleton import POSE_DIM, dir_vec_to_pose, pose_to_dir_vec
+from ...timing import N_POSES
+from ...weights import read_safetensors, write_safetensors
 
 FORMAT_NAME = "s2ag-fgd-net"
 FORMAT_VERSION = 1
@@ -190,7 +190,7 @@ def load(path) -> FGDNet:
         meta = None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise S2AGInputError(f"'{path}' is not an FGD network (format {FORMAT_NAME!r}); train "
-                             "one with python -m model_runtime.evaluation.fgd")
+                             "one with python -m model_runtime.training.evaluation.fgd")
     if meta.get("format_version") != FORMAT_VERSION:
         raise S2AGInputError(f"'{path}' has FGD format version {meta.get('format_version')!r}; "
                              f"this code reads version {FORMAT_VERSION}")
@@ -300,7 +300,7 @@ def _mean_loss(net: EmbeddingNet, dir_vec: np.ndarray, mean: np.ndarray) -> floa
 def main(argv=None) -> int:
     from .data import load_split
 
-    p = argparse.ArgumentParser(prog="python -m model_runtime.evaluation.fgd",
+    p = argparse.ArgumentParser(prog="python -m model_runtime.training.evaluation.fgd",
                                 description="Train the FGD pose autoencoder on corpus motion.")
     p.add_argument("--corpus", required=True, help="corpus folder (manifest.json + shards)")
     p.add_argument("--out", required=True, help="where to write the .safetensors network")

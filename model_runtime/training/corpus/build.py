@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Build the co-speech training corpus from ../shared/data.
 
-    python -m model_runtime.corpus.build --out DIR [--minutes N] [--seed S] [--data DIR]
+    python -m model_runtime.training.corpus.build --out DIR [--minutes N] [--seed S] [--data DIR]
                                          [--bvh-dir DIR] [--workers N]
 
 Method (the model card repeats it):
@@ -47,12 +47,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import mfcc
-from ..errors import S2AGInputError
-from ..skeleton import convention, spine_lean_ok
-from ..text import Vocab, tokenize, words_to_frames
-from ..timing import FPS, N_POSES, WINDOW_SAMPLES
-from ..timing import SAMPLE_RATE as SR
+from ... import mfcc
+from ...errors import S2AGInputError
+from ...skeleton import convention, spine_lean_ok
+from ...text import Vocab, tokenize, words_to_frames
+from ...timing import FPS, N_POSES, WINDOW_SAMPLES
+from ...timing import SAMPLE_RATE as SR
 from . import bandai, compose, pauses, prosody, speech_sources, store, texts, tts
 
 DEFAULT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -478,7 +478,7 @@ def _count(items) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m model_runtime.corpus.build",
+    ap = argparse.ArgumentParser(prog="python -m model_runtime.training.corpus.build",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output folder (created)")
     ap.add_argument("--minutes", type=float, default=DEFAULT_MINUTES,
@@ -493,7 +493,7 @@ def main(argv=None) -> int:
     try:
         m = build(args.out, args.minutes, args.seed, args.data, args.bvh_dir, args.workers,
                   args.shard_windows,
-                  command="python -m model_runtime.corpus.build " + " ".join(sys.argv[1:]))
+                  command="python -m model_runtime.training.corpus.build " + " ".join(sys.argv[1:]))
     except S2AGInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model_runtime.timing import FPS, N_POSES, WINDOW_SAMPLES
+from ..timing import FPS, N_POSES, WINDOW_SAMPLES
 
 STRIDE = 10
 MSGPACK_ARRAY = "__ndarray__"
@@ -137,7 +137,7 @@ def resample_poses(poses: np.ndarray, duration_s: float, fps: int = FPS) -> np.n
 
 
 def _dir_vec(poses: np.ndarray) -> np.ndarray:
-    from model_runtime.skeleton import BONES
+    from ..skeleton import BONES
 
     parents, children = np.array(BONES).T
     v = poses[:, children] - poses[:, parents]
@@ -146,7 +146,7 @@ def _dir_vec(poses: np.ndarray) -> np.ndarray:
 
 def motion_filter(poses: np.ndarray, mean_pose: np.ndarray) -> str:
     """The reference's MotionPreprocessor checks: '' to keep, else the reason."""
-    from model_runtime.skeleton import spine_lean_ok
+    from ..skeleton import spine_lean_ok
     if np.mean(np.abs(poses - mean_pose.reshape(-1, 3))) < 0.02:
         return "pose"
     if not spine_lean_ok(poses):
@@ -161,7 +161,7 @@ def clip_windows(clip: dict, mean_pose: np.ndarray) -> tuple[dict, dict]:
 
     Returns ({"dir_vec" (F, 27) of the whole resampled clip, "audio", "start_s", "starts"
     (kept window start frames), "audio_starts", "words"}, {filter reason: count})."""
-    from model_runtime.text import words_in_window
+    from ..text import words_in_window
     skel = np.asarray(clip["skeletons_3d"], np.float32)
     s_t, e_t = float(clip["start_time"]), float(clip["end_time"])
     audio = np.asarray(clip["audio_raw"], np.float32).reshape(-1)
@@ -205,16 +205,16 @@ def _clips(lmdb_dir, deserialize, max_videos):
 
 def convert(lmdb_dirs: dict, out, deserialize=None, max_videos=None, use_reference_mean=True,
             shard_windows: int = 4096) -> dict:
-    """{'train': dir, 'val': dir, 'test': dir} -> a corpus usable by model_runtime.train.
+    """{'train': dir, 'val': dir, 'test': dir} -> a corpus usable by model_runtime.training.train.
 
     Pass 1 reads the training lmdb for the vocabulary, the speakers (video ids, as GTC's
     speaker model) and, with use_reference_mean=False, the mean direction vector; pass 2
     streams every clip into shards (a clip is one "utterance" of the corpus format)."""
     from model_runtime import mfcc
-    from model_runtime.corpus import store
-    from model_runtime.corpus.build import _ShardWriter
-    from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE, convention
-    from model_runtime.text import Vocab, tokenize, words_to_frames
+    from .corpus import store
+    from .corpus.build import _ShardWriter
+    from ..skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE, convention
+    from ..text import Vocab, tokenize, words_to_frames
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -310,9 +310,9 @@ def repack(src, dst, deserialize=None) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m model_runtime.ted_lmdb")
+    ap = argparse.ArgumentParser(prog="python -m model_runtime.training.ted_lmdb")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("convert", help="TED lmdb(s) -> a corpus for model_runtime.train")
+    c = sub.add_parser("convert", help="TED lmdb(s) -> a corpus for model_runtime.training.train")
     c.add_argument("--train", required=True)
     c.add_argument("--val")
     c.add_argument("--test")

@@ -10,7 +10,7 @@
     baselines       mean pose; nearest-neighbour retrieval on speech features
     generation      model outputs through the runtime engines, batched over windows
     report          the table as text, JSON and Markdown; the beat plot (PNG)
-    evaluate        the command line: python -m model_runtime.evaluation.evaluate
+    evaluate        the command line: python -m model_runtime.training.evaluation.evaluate
 
 Needs torch (the FGD network) and matplotlib (the plot); never bpy.
 """
