@@ -65,6 +65,21 @@ class ModelBundle:
 
 # --------------------------------------------------------------------------- checks
 
+def style_index(bundle: ModelBundle, style=None) -> int:
+    """A speaker style of the weights by index (an int or its digits) or by name; None is the
+    first. Anything else is an error that lists the styles there are: never a silent default."""
+    names = list(bundle.speakers)
+    if style is None:
+        return 0
+    text = str(style).strip()
+    if text.isdigit() and int(text) < len(names):
+        return int(text)
+    if text in names:
+        return names.index(text)
+    raise S2AGInputError(f"the weights have no style '{text}'; they have: {', '.join(names)} "
+                         f"(or an index 0-{len(names) - 1})")
+
+
 def _is_count_key(key: str) -> bool:
     return key.endswith("num_batches_tracked")
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import bpy
 
-from ..model_runtime import batch, bvh, take_keys
+from ..model_runtime import batch, bvh, subtitles, take_keys, weights
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
@@ -231,7 +231,7 @@ def check_options(args) -> Options:
             str(args.weights.resolve()) if args.weights else ""))
     except S2AGInputError as exc:
         raise UsageError(f"--weights: {exc}" if args.weights else str(exc)) from None
-    _style_value(bundle, args.style)
+    weights.style_index(bundle, args.style)
     # Never overwrite what we read: the .blend, the seed, the weights, the manifest, speech.
     plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite,
                               inputs=(args.blend, args.seed_bvh, args.weights, args.manifest))
@@ -304,42 +304,24 @@ def _add_speech(scene, audio: Path):
                              f"({str(exc).strip()}); {hint}") from None
 
 
-def _style_value(bundle, style: str | None) -> str:
-    if style is None:
-        return "0"
-    names = list(bundle.speakers)
-    if style.isdigit() and int(style) < len(names):
-        return style
-    if style in names:
-        return str(names.index(style))
-    raise S2AGInputError(f"the weights have no style '{style}'; they have: "
-                         f"{', '.join(names)} (or an index 0-{len(names) - 1})")
-
-
-def _configure(scene, obj, pair, opts: Options, strip) -> None:
+def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
+    """The options as the pipeline's Choices for this pair (the speech read from its strip, or
+    from the file where this Blender has no audio library)."""
     a = opts.args
     if opts.fps is not None:
         scene.render.fps, scene.render.fps_base = opts.fps
-    s = scene.s2ag
-    s.target = obj
-    if strip is None:
-        scene.frame_current = scene.frame_start
-        s.audio_source, s.audio_file = 'FILE', str(Path(pair.audio).resolve())
-    else:
-        s.audio_source, s.sound_strip, s.start_at = 'STRIP', strip.name, 'STRIP'
-    s.text_source, s.text_file = 'FILE', str(Path(pair.text).resolve())
-    s.n_samples, s.seed = a.samples, a.seed
-    s.variation, s.expressiveness, s.mirror = a.variation, a.expressiveness, a.mirror
-    s.start_from, s.blend_in = a.start_from.upper(), a.blend_in
-    s.return_to_start, s.blend_out = a.return_to_start, a.blend_out
-    s.weights_path = str(a.weights.resolve()) if a.weights else ""
-    s.engine = a.engine
-    s.seed_bvh = str(a.seed_bvh.resolve()) if a.seed_bvh else ""
-    s.seed_bvh_frame = a.seed_bvh_frame
-    _key, bundle = pipeline.bundle_for_settings(s)
-    s.style = _style_value(bundle, a.style)
-    if not len(s.bone_map):
-        rig.fill_settings(s, rig.detect_mapping(obj))
+    speech = (audio_source.from_strip(scene, strip) if strip is not None
+              else audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start))
+    return pipeline.Choices(
+        obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
+        weights_path=str(a.weights.resolve()) if a.weights else "", engine=a.engine,
+        style=a.style, n_samples=a.samples, seed=a.seed, variation=a.variation,
+        shaping=take_keys.Shaping(
+            expressiveness=a.expressiveness, mirror=a.mirror,
+            blend_in_s=a.blend_in if a.start_from == "current" else 0.0,
+            blend_out_s=a.blend_out if a.return_to_start else None),
+        seed_bvh=(str(a.seed_bvh.resolve()), a.seed_bvh_frame) if a.seed_bvh else None,
+        chosen_sample=a.sample)
 
 
 @contextlib.contextmanager
@@ -405,13 +387,12 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     obj = _fresh_scene(a)
     scene = bpy.context.scene
     strip = _add_speech(scene, Path(pair.audio))
-    _configure(scene, obj, pair, opts, strip)
     bar.update("reading", 0.0)
-    job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name])
+    job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name],
+                           choices=_choices(scene, obj, pair, opts, strip))
     motion = pipeline.run(job, progress=lambda d, t: bar.update("generating", 0.6 * d / t))
     bar.update("keying", 0.6)
     written = pipeline.write(bpy.context, job, motion)
-    scene.s2ag.style_sample = a.sample
     rate = audio_source.scene_fps(scene)
     first = job.frame_start
     duration = len(job.request.speech) / job.request.sample_rate
@@ -451,8 +432,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
         batch.commit(partials, finals, replaceable=finals.values() if a.overwrite else ())
     finally:
         batch.remove_folder(folder)
-    style = job.bundle.speakers[int(scene.s2ag.style)]
-    info = {"frames": last - first + 1, "fps": rate, "takes": len(written), "style": style,
+    info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
+            "style": job.style_name,
             "outputs": {k: str(p) for k, p in finals.items()}}
     if "mp4" in partials:
         info["render_fps"] = (last - first + 1) / render_s

@@ -1,7 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The animate pipeline in three steps, so the modal and the synchronous paths share it.
+"""The animate pipeline in three steps, so the modal, the synchronous and the command-line
+paths share it.
 
-    prepare(context)        main thread: read and check every input -> Job (nothing changes)
+    prepare(context)        main thread: read and check every input -> Job (nothing changes);
+                            from the panel's settings, or the command line's own `Choices`
     run(job, ...)           any thread, no bpy: speech + text -> Motion
     solved_takes(job, m)    any thread, no bpy: Motion -> each take's keys (take_keys;
                             run_and_solve: both)
@@ -10,13 +12,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
 
 from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, subtitles,
-                             take_keys)
+                             take_keys, weights)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
 from ..model_runtime.generate import Request, generate
@@ -42,30 +45,59 @@ class Job:
     shaping: take_keys.Shaping     # expressiveness, mirror, easing from and to the start pose
     nla: bool
     chosen_sample: int
+    style_name: str = ""
     warnings: list = field(default_factory=list)
     detected_mapping: dict | None = None   # stored in the panel when the run succeeds
 
 
+@dataclass(frozen=True)
+class Choices:
+    """What to animate and how: the panel's settings (`choices_from_settings`) or the command
+    line's options, one typed path into `prepare`. The bone mapping is the scene's list
+    (`scene.s2ag.bone_map`; empty: detected) on both paths."""
+
+    obj: object                    # the armature
+    speech: audio_source.Speech    # 16 kHz samples, name, the frame the keys start at
+    track: subtitles.TextTrack
+    weights_path: str = ""         # "" : the bundled weights
+    engine: str = "auto"
+    style: object = None           # a style of the weights by index or name; None: the first
+    n_samples: int = 8
+    seed: int = 0
+    variation: float = 1.0
+    shaping: take_keys.Shaping = take_keys.Shaping()
+    seed_bvh: tuple | None = None  # (path, frame): condition the model on that pose
+    nla: bool = False
+    chosen_sample: int = 0         # the take the rig plays
+
+
+def choices_from_settings(context) -> Choices:
+    """The panel's settings as Choices; reads the speech and the text, changes nothing."""
+    scene = context.scene
+    settings = scene.s2ag
+    obj = rig.target_armature(context, settings)
+    speech = audio_source.gather(scene, settings)
+    if not (settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'):
+        speech = dataclasses.replace(speech, start_frame=scene.frame_current)
+    if settings.style == "":   # the stored choice is not in these weights' list
+        raise S2AGInputError("the style chosen in the S2AG panel is not in these weights: "
+                             "pick one of theirs")
+    return Choices(
+        obj=obj, speech=speech, track=text_sources.gather(scene, settings, speech.start_frame),
+        weights_path=bpy.path.abspath(settings.weights_path) if settings.weights_path else "",
+        engine=settings.engine, style=settings.style, n_samples=int(settings.n_samples),
+        seed=int(settings.seed), variation=float(settings.variation),
+        shaping=take_keys.Shaping(
+            expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
+            blend_in_s=float(settings.blend_in) if settings.start_from == 'CURRENT' else 0.0,
+            blend_out_s=float(settings.blend_out) if settings.return_to_start else None),
+        seed_bvh=((bpy.path.abspath(settings.seed_bvh), int(settings.seed_bvh_frame))
+                  if settings.seed_bvh else None),
+        nla=bool(settings.push_to_nla), chosen_sample=int(settings.style_sample))
+
+
 def take_name(audio_name: str, style_name: str, index: int) -> str:
     return f"{audio_name} S2AG style {style_name} take {index}"
-
-
-def bundle_for_settings(settings):
-    """(cache key, ModelBundle) of the weights the settings name (the bundled ones by default)."""
-    path = weights_cache.weights_file(bpy.path.abspath(settings.weights_path)
-                                      if settings.weights_path else "")
-    return weights_cache.bundle_for(path)
-
-
-def _style(settings, bundle) -> tuple[Style, str]:
-    try:
-        speaker = int(settings.style)
-    except (TypeError, ValueError):  # the stored choice is not in this file's list
-        speaker = 0
-    if not 0 <= speaker < len(bundle.speakers):
-        speaker = 0
-    style = Style(speaker=speaker, variation=float(settings.variation), seed=int(settings.seed))
-    return style, bundle.speakers[speaker]
 
 
 def _probe_at(scene, obj, mapping, frame: int):
@@ -99,54 +131,47 @@ def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
     return mapped, warnings, detected
 
 
-def prepare(context, saving: bool = False) -> Job:
+def prepare(context, saving: bool = False, choices: Choices | None = None) -> Job:
     """Read and check everything on the main thread; raises S2AGInputError, changes nothing.
-    `saving`: a .blend will be saved with the takes (the memory check counts the save)."""
+    `choices`: the command line's (default: the panel's settings). `saving`: a .blend will be
+    saved with the takes (the memory check counts the save)."""
     # Before any worker starts: a BLAS kernel switch that register() had to leave (other
     # Python threads were running then) goes ahead now if it can; a no-op once done.
     blas_kernels.use_cpu_kernels()
     scene = context.scene
-    settings = scene.s2ag
-    obj = rig.target_armature(context, settings)
-    mapping, warnings, detected = _mapping(obj, settings)
-    key, bundle = bundle_for_settings(settings)
-    backend.engine_name(settings.engine)  # a missing torch fails now; it loads in run()
-    speech = audio_source.gather(scene, settings)
-    track = text_sources.gather(scene, settings, speech.start_frame)
-    track = subtitles.check_against_audio(track, speech.duration_s)
-    at_strip = settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'
-    frame_start = speech.start_frame if at_strip else scene.frame_current
-    frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
+    c = choices or choices_from_settings(context)
+    rig.check_armature(c.obj)
+    mapping, warnings, detected = _mapping(c.obj, scene.s2ag)
+    key, bundle = weights_cache.bundle_for(weights_cache.weights_file(c.weights_path))
+    backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
+    speaker = weights.style_index(bundle, c.style)
+    speech = c.speech
+    track = subtitles.check_against_audio(c.track, speech.duration_s)
+    frame = retarget.character_frame(rig.rest(c.obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
     # the keys are turns from the rig as Blender shows it at the start frame. The model starts
     # in its own talking pose (a rig's T-pose as its seed takes seconds to wear off); the
     # take eases from the rig's pose into it instead.
-    probed, base = _probe_at(scene, obj, mapping, int(frame_start))
-    seed = None
-    if settings.seed_bvh:
-        seed = bvh.seed_pose_from_bvh(bpy.path.abspath(settings.seed_bvh),
-                                      int(settings.seed_bvh_frame), bundle.mean_dir_vec)
-    shaping = take_keys.Shaping(
-        expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
-        blend_in_s=float(settings.blend_in) if settings.start_from == 'CURRENT' else 0.0,
-        blend_out_s=float(settings.blend_out) if settings.return_to_start else None)
-    style, style_name = _style(settings, bundle)
-    k = int(settings.n_samples)
+    probed, base = _probe_at(scene, c.obj, mapping, speech.start_frame)
+    seed = None if c.seed_bvh is None else bvh.seed_pose_from_bvh(*c.seed_bvh,
+                                                                  bundle.mean_dir_vec)
+    k = c.n_samples
     rate = audio_source.scene_fps(scene)
     need = memory_budget.estimate(speech.duration_s, rate, k,
                                   len({b for b in mapping.values() if b}), saving)
     if note := memory_budget.check(need, speech.duration_s, rate, k):
         warnings = [*warnings, note]
+    style = Style(speaker=speaker, variation=c.variation, seed=c.seed)
     request = Request(speech=speech.samples, sample_rate=SAMPLE_RATE, n_samples=k, style=style,
                       seed_pose=seed, **track.request_fields())
-    return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=settings.engine,
-               obj_name=obj.name, probed=probed, mapping=mapping, frame=frame,
-               base_quats=base, frame_start=int(frame_start),
+    style_name = bundle.speakers[speaker]
+    return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=c.engine,
+               obj_name=c.obj.name, probed=probed, mapping=mapping, frame=frame,
+               base_quats=base, frame_start=speech.start_frame,
                fps=(scene.render.fps, scene.render.fps_base),
                take_names=[take_name(speech.name, style_name, i) for i in range(k)],
-               shaping=shaping, nla=bool(settings.push_to_nla),
-               chosen_sample=min(int(settings.style_sample), k - 1),
-               warnings=warnings, detected_mapping=detected)
+               shaping=c.shaping, nla=c.nla, chosen_sample=min(c.chosen_sample, k - 1),
+               style_name=style_name, warnings=warnings, detected_mapping=detected)
 
 
 def run(job: Job, progress=None, cancelled=None) -> Motion | None:

@@ -398,13 +398,14 @@ def test_a_signal_while_the_mp4_renders_stops_the_batch_cleanly(env, data_dir, t
 
 def test_two_runs_writing_the_same_outputs_never_replace_each_other(env, data_dir, tmp_path):
     """Both start into an empty folder; the one that finishes second finds the first's files
-    and fails, naming them, instead of replacing them."""
+    and fails, naming them, instead of replacing them. (Each renders a video, seconds long,
+    so the two runs overlap even when one process starts late on a busy machine.)"""
     installed, profile = env
     out = tmp_path / "out"
     out.mkdir()
     audio = data_dir / LJ / "LJ001-0002.wav"
     args = ("--audio", audio, "--text", audio.with_suffix(".txt"), "--out", out,
-            "--outputs", "bvh", "--samples", "1", "--engine", "numpy")
+            "--outputs", "bvh,mp4", "--samples", "1", "--engine", "numpy")
     runs = [start_cli(installed, profile, *args, "--seed", str(s)) for s in (1, 2)]
     results = [(r.communicate(timeout=300), r.returncode) for r in runs]
     results = [(code, texts) for texts, code in results]
@@ -412,4 +413,4 @@ def test_two_runs_writing_the_same_outputs_never_replace_each_other(env, data_di
     assert codes == [0, 1], results
     failed = next(text for code, (text, _) in results if code == 1)
     assert "LJ001-0002.bvh appeared while this run was going" in failed
-    assert [p.name for p in out.iterdir()] == ["LJ001-0002.bvh"]
+    assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.bvh", "LJ001-0002.mp4"]

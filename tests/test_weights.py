@@ -453,3 +453,16 @@ def test_loads_under_read_only_folder(tmp_path, small_bundle):
     path = save_bundle(small_bundle, tmp_path / "m.safetensors")
     os.chmod(path, 0o444)
     assert_bundles_equal(small_bundle, load_bundle(path))
+
+
+def test_a_style_is_found_by_index_or_name_and_a_missing_one_is_an_error():
+    from model_runtime.untrained import untrained_bundle
+    from model_runtime.weights import style_index
+    bundle = untrained_bundle("hello there", n_speakers=3)
+    assert style_index(bundle) == 0
+    assert style_index(bundle, 2) == style_index(bundle, "2") == 2
+    assert style_index(bundle, "untrained style 1") == 1
+    for missing in (3, "9", "no such style", ""):
+        with pytest.raises(S2AGInputError, match="no style") as err:
+            style_index(bundle, missing)
+        assert "untrained style 0" in str(err.value) and "index 0-2" in str(err.value)
