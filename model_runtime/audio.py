@@ -106,6 +106,35 @@ def load_speech(path: str | Path) -> tuple[np.ndarray, int]:
     return to_16k(signal, rate), SAMPLE_RATE
 
 
+def wav_truncation(path) -> str | None:
+    """A warning when a WAV holds less sound than its header says (cut off while it was
+    written or copied), else None. The readers decode what is there; this says so. Streaming
+    writers that leave the data size 0 or 0xFFFFFFFF are not truncated."""
+    try:
+        size = Path(path).stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)   # the chunks before the sound are small
+    except OSError:
+        return None
+    if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+        return None
+    offset, byte_rate = 12, 0
+    while offset + 8 <= len(head):
+        chunk_id = head[offset:offset + 4]
+        (n,) = struct.unpack_from("<I", head, offset + 4)
+        if chunk_id == b"fmt " and offset + 20 <= len(head):
+            (byte_rate,) = struct.unpack_from("<I", head, offset + 16)
+        if chunk_id == b"data":
+            have = size - (offset + 8)
+            if n in (0, 0xFFFFFFFF) or have >= n or not byte_rate:
+                return None
+            return (f"the WAV file {path} ends early: its header promises "
+                    f"{n / byte_rate:.2f} s of sound but the file holds {have / byte_rate:.2f} s "
+                    "(cut off while it was written or copied?); only what is there is animated")
+        offset += 8 + n + (n & 1)
+    return None
+
+
 def _read_pcm_with_wave(reader: wave.Wave_read, path: Path) -> tuple[np.ndarray, int]:
     channels, width, rate = reader.getnchannels(), reader.getsampwidth(), reader.getframerate()
     payload = reader.readframes(reader.getnframes())

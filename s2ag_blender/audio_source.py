@@ -29,6 +29,7 @@ class Speech:
     samples: np.ndarray   # mono float32 at 16 kHz: exactly what is heard
     name: str             # the strip's or the file's name, used in the take names
     start_frame: int      # where the speech starts in the scene (the strip's first frame)
+    warnings: tuple = ()  # what the user should know about the file (a truncated WAV)
 
     @property
     def duration_s(self) -> float:
@@ -91,7 +92,8 @@ def from_file(path: str, start_frame: int) -> Speech:
                              "the S2AG panel")
     signal, rate = _decode_mono(path)
     return Speech(_checked_16k(signal, rate, f"the audio file {path}"),
-                  bpy.path.display_name_from_filepath(path), int(start_frame))
+                  bpy.path.display_name_from_filepath(path), int(start_frame),
+                  _file_warnings(path))
 
 
 def _strip_path(strip) -> tuple[str, str | None]:
@@ -113,6 +115,7 @@ def from_strip(scene, strip) -> Speech:
     path, tmp = _strip_path(strip)
     try:
         signal, rate = _decode_mono(path)
+        warnings = _file_warnings(path)
     finally:
         if tmp:
             os.unlink(tmp)
@@ -127,7 +130,13 @@ def from_strip(scene, strip) -> Speech:
                              f"end at {len(signal) / rate:.2f} s, so nothing of it plays; set "
                              "its sound offset (or trim) back within the sound")
     heard = signal[first:first + int(round(length_s * rate))]
-    return Speech(_checked_16k(heard, rate, what), strip.name, int(strip.frame_final_start))
+    return Speech(_checked_16k(heard, rate, what), strip.name, int(strip.frame_final_start),
+                  warnings)
+
+
+def _file_warnings(path: str) -> tuple:
+    note = audio.wav_truncation(path) if path.lower().endswith(".wav") else None
+    return (note,) if note else ()
 
 
 def gather(scene, settings) -> Speech:

@@ -121,11 +121,13 @@ def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
     if not mapped:
         raise S2AGInputError(f"none of the model's joints is mapped to a bone of "
                              f"'{obj.name}': use Detect Bones or pick the bones in the S2AG "
-                             "panel's mapping list")
+                             "panel's mapping list (the command line uses the mapping saved "
+                             "in the --blend file)")
     warnings = []
     if missing:
         warnings.append(f"'{obj.name}' has no bone mapped for {', '.join(missing)}: those "
-                        "joints are not animated (map them in the S2AG panel to add them)")
+                        "joints are not animated (map them in the S2AG panel to add them; "
+                        "the command line uses the mapping saved in the --blend file)")
     if notes:
         warnings.append("ignored mapping rows: " + "; ".join(notes))
     return mapped, warnings, detected
@@ -146,6 +148,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
     speaker = weights.style_index(bundle, c.style)
     speech = c.speech
+    warnings = [*speech.warnings, *warnings]
     track = subtitles.check_against_audio(c.track, speech.duration_s)
     frame = retarget.character_frame(rig.rest(c.obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):

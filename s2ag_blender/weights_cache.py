@@ -15,8 +15,8 @@ from ..model_runtime.checkpoint_import import load_any
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import DEFAULT_WEIGHTS
 
-NO_BUNDLED_WEIGHTS = ("no trained weights are bundled in this build; choose a weights file in "
-                      "the S2AG panel")
+NO_BUNDLED_WEIGHTS = ("no trained weights are bundled in this build; choose a weights file (the "
+                      "S2AG panel's Weights, or --weights on the command line)")
 
 _lock = threading.Lock()
 _bundles: dict = {}   # key -> ModelBundle or the S2AGInputError it raised

@@ -124,7 +124,7 @@ def test_the_worker_thread_reports_progress_cancels_and_errors(run):
     ("corrupt_audio", "corrupt"),
     ("broken_weights", "cannot load weights"),
     ("no_weights_chosen", "no trained weights are bundled in this build; choose a weights "
-                          "file in the S2AG panel"),
+                          "file (the S2AG panel's Weights"),
     ("not_an_armature", "is a mesh, not an armature"),
     ("linked_rig", "is linked from"),
 ])

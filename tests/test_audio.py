@@ -139,6 +139,21 @@ def test_truncated_data_keeps_whole_frames(tmp_path):
     np.testing.assert_array_equal(samples, values[:99])
 
 
+def test_a_cut_off_wav_is_named_with_what_it_promised_and_holds(tmp_path):
+    ints = RNG.integers(-20000, 20000, 16000)
+    whole = write_pcm(tmp_path / "whole.wav", ints, 2)        # 1 s at 16 kHz
+    assert audio.wav_truncation(whole) is None
+    cut = tmp_path / "cut.wav"
+    cut.write_bytes(whole.read_bytes()[:-8000])               # the last 0.25 s lost
+    note = audio.wav_truncation(cut)
+    assert "ends early" in note and "promises 1.00 s" in note and "holds 0.75 s" in note
+    streamed = bytearray(whole.read_bytes()[:-8000])
+    streamed[40:44] = struct.pack("<I", 0xFFFFFFFF)           # a streaming writer's size
+    (tmp_path / "streamed.wav").write_bytes(bytes(streamed))
+    assert audio.wav_truncation(tmp_path / "streamed.wav") is None
+    assert audio.wav_truncation(tmp_path / "missing.wav") is None
+
+
 def test_real_speech_files_decode(data_dir):
     for path in speech_clips(data_dir):
         samples, rate = audio.read_wav(path)

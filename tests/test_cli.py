@@ -414,3 +414,18 @@ def test_two_runs_writing_the_same_outputs_never_replace_each_other(env, data_di
     failed = next(text for code, (text, _) in results if code == 1)
     assert "LJ001-0002.bvh appeared while this run was going" in failed
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.bvh", "LJ001-0002.mp4"]
+
+
+def test_a_cut_off_wav_is_animated_with_a_warning(env, data_dir, tmp_path):
+    installed, profile = env
+    whole = data_dir / LJ / "LJ001-0002.wav"
+    cut = tmp_path / "cut_off.wav"
+    cut.write_bytes(whole.read_bytes()[:-16000])     # the header still promises the rest
+    shutil.copy(whole.with_suffix(".txt"), cut.with_suffix(".txt"))
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--audio", cut, "--text", cut.with_suffix(".txt"),
+                   "--out", out, "--outputs", "bvh", "--samples", "1", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "cut_off warning: the WAV file" in proc.stderr and "ends early" in proc.stderr
+    assert (out / "cut_off.bvh").is_file()
