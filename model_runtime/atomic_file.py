@@ -19,7 +19,8 @@ def write_atomically(path, write, *, text: bool = False, refuse_existing: bool =
     (it may have appeared while we were writing).
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
+    # A shortened name in the temporary's: a name near the file system's limit still fits.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:64]}.", suffix=".partial")
     try:
         with os.fdopen(fd, "w" if text else "wb", **({"encoding": "utf-8", "newline": "\n"}
                                                       if text else {})) as f:

@@ -429,3 +429,19 @@ def test_a_cut_off_wav_is_animated_with_a_warning(env, data_dir, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "cut_off warning: the WAV file" in proc.stderr and "ends early" in proc.stderr
     assert (out / "cut_off.bvh").is_file()
+
+
+def test_a_name_near_the_file_system_limit_is_written(env, data_dir, tmp_path):
+    """240 characters: the outputs fit (at most 246 bytes), and so must every temporary name
+    on the way (the BVH's atomic write, Blender's `<name>.blend@`)."""
+    installed, profile = env
+    name = "n" * 240
+    audio = tmp_path / f"{name}.wav"
+    shutil.copy(data_dir / LJ / "LJ001-0002.wav", audio)
+    shutil.copy(data_dir / LJ / "LJ001-0002.txt", audio.with_suffix(".txt"))
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", out, "--outputs", "bvh,blend", "--samples", "1", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == [f"{name}.blend", f"{name}.bvh"]
