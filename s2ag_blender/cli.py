@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import math
 import os
 import signal
@@ -93,7 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "30, 23.976 (default: the .blend's, or 24)")
     sty = ap.add_argument_group("style")
     sty.add_argument("--style", help="a speaker style stored in the weights, by name or index "
-                     "(default: the first)")
+                     "(default: the first; --list-styles lists them)")
+    sty.add_argument("--list-styles", action="store_true",
+                     help="print the weights' styles (with the file, its licence and the "
+                     "count) and exit")
     sty.add_argument("--samples", type=int, default=8, help="style samples made in one pass, "
                      "each a take (action) on the rig (default 8)")
     sty.add_argument("--sample", type=int, default=0, help="the take the rig plays and the "
@@ -325,26 +329,44 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
 
 
 @contextlib.contextmanager
-def _quiet(enabled: bool):
-    """Blender prints a line per rendered frame to stdout (fd 1); hide it unless --verbose.
-    Yields a function that brings stdout back early (for a summary before an abort)."""
+def _own_lines_only(enabled: bool):
+    """Keep Blender's own printing (EGL notices, 'Info: Saved ...', a line per rendered frame)
+    out of the user's terminal unless --verbose: the C-level stdout and stderr (fds 1 and 2)
+    go to the null device, while Python's sys.stdout and sys.stderr, ours, keep the
+    terminal."""
     if not enabled:
-        yield lambda: None
+        yield
         return
-    sys.stdout.flush()
-    saved = os.dup(1)
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    kept = [os.dup(1), os.dup(2)]
+    ours = (sys.stdout, sys.stderr)
+    sys.stdout = os.fdopen(kept[0], "w", buffering=1, encoding=ours[0].encoding,
+                           errors=ours[0].errors, closefd=False)
+    sys.stderr = os.fdopen(kept[1], "w", buffering=1, encoding=ours[1].encoding,
+                           errors="backslashreplace", closefd=False)
     devnull = os.open(os.devnull, os.O_WRONLY)
-
-    def loud():
-        sys.stdout.flush()
-        os.dup2(saved, 1)
     try:
         os.dup2(devnull, 1)
-        yield loud
+        os.dup2(devnull, 2)
+        yield
     finally:
-        loud()
-        os.close(saved)
-        os.close(devnull)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        _flush_c_streams()   # what Blender buffered goes to the null device, not out later
+        os.dup2(kept[0], 1)
+        os.dup2(kept[1], 2)
+        sys.stdout, sys.stderr = ours
+        for fd in (*kept, devnull):
+            os.close(fd)
+
+
+def _flush_c_streams() -> None:
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):   # no C library to ask (Windows): skip
+        pass
 
 
 @contextlib.contextmanager
@@ -364,6 +386,7 @@ def _signals_end_render(abort):
 
 
 def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
+    """Blender's BVH exporter on the keyed rig (its 'BVH Exported' print kept quiet)."""
     import addon_utils
     if not addon_utils.check("io_anim_bvh")[1]:   # Blender's BVH add-on, on by default
         addon_utils.enable("io_anim_bvh", default_set=False)
@@ -372,9 +395,10 @@ def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
         o.select_set(False)
     view_layer.objects.active = obj
     obj.select_set(True)
-    ret = bpy.ops.export_anim.bvh(filepath=str(path), check_existing=False, frame_start=first,
-                                  frame_end=last, rotate_mode='NATIVE',
-                                  root_transform_only=False)
+    with contextlib.redirect_stdout(io.StringIO()):
+        ret = bpy.ops.export_anim.bvh(filepath=str(path), check_existing=False,
+                                      frame_start=first, frame_end=last, rotate_mode='NATIVE',
+                                      root_transform_only=False)
     if ret != {'FINISHED'} or not path.is_file():
         raise S2AGInputError(f"Blender's BVH exporter did not write {path.name}")
 
@@ -415,15 +439,15 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
             _export_rig_bvh(obj, partials["rig_bvh"], first, last)
         if "blend" in partials:
             bar.update("saving .blend", 0.65)
-            bpy.ops.wm.save_as_mainfile(filepath=str(partials["blend"]), copy=True,
-                                        check_existing=False)
+            with contextlib.redirect_stdout(io.StringIO()):   # its 'Info: Saved copy as'
+                bpy.ops.wm.save_as_mainfile(filepath=str(partials["blend"]), copy=True,
+                                            check_existing=False)
         if "mp4" in partials:
             preview.stage(scene, obj, job.mapping, written, (first, last), opts.resolution,
                           side_by_side=a.side_by_side)
             n = last - first + 1
             t0 = time.perf_counter()
-            with _quiet(not a.verbose) as loud, _signals_end_render(
-                    lambda: (loud(), batch.remove_folder(folder), abort())):
+            with _signals_end_render(lambda: (batch.remove_folder(folder), abort())):
                 preview.render_mp4(scene, partials["mp4"], on_frame=lambda f: bar.update(
                     "rendering", 0.7 + 0.3 * (f - first + 1) / n))
             render_s = time.perf_counter() - t0
@@ -452,6 +476,33 @@ def main(argv=None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    if args.list_styles:
+        return _list_styles(args.weights)
+    with _own_lines_only(not args.verbose):
+        return _run(args)
+
+
+def _list_styles(weights_path: Path | None) -> int:
+    """The styles --style accepts, by index and name, under the weights' name and licence."""
+    try:
+        path = weights_cache.weights_file(str(weights_path.resolve()) if weights_path else "")
+        _key, bundle = weights_cache.bundle_for(path)
+    except S2AGInputError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    licence = bundle.provenance.get("licence", "not stated in the file")
+    try:
+        print(f"{path.name}: {len(bundle.speakers)} styles; licence: {licence}")
+        for i, name in enumerate(bundle.speakers):
+            print(f"  {i:3d}  {name}")
+        sys.stdout.flush()
+    except BrokenPipeError:   # piped into `head`: the reader has what it wanted
+        pass
+    return 0
+
+
+def _run(args) -> int:
+    """Check every option, then the batch; the exit status."""
     try:
         opts = check_options(args)
         if args.blend is not None:
@@ -473,29 +524,7 @@ def main(argv=None) -> int:
 
     previous_term = signal.signal(signal.SIGTERM, _terminate)
     try:
-        for i, pair in enumerate(opts.pairs, start=1):
-            bar = ProgressBar(f"[{i}/{len(opts.pairs)}] {pair.name}")
-            t = time.perf_counter()
-            try:
-                info = run_pair(pair, opts, bar, abort)
-            except (S2AGInputError, UsageError) as exc:
-                bar.done(f"FAILED: {exc}")
-                done.failed.append((pair.name, str(exc)))
-                # a file that appeared meanwhile is a clash with another writer, not bad input
-                done.bad_input = not isinstance(exc, batch.OutputAppeared)
-                continue
-            except Exception as exc:  # a bug or a Blender error: report it, go on
-                import traceback
-                traceback.print_exc()
-                bar.done(f"FAILED: {type(exc).__name__}: {exc}")
-                done.failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
-                continue
-            rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
-                        if "render_fps" in info else "")
-            bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of "
-                     f"style {info['style']}, "
-                     f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
-            done.results.append((pair.name, info))
+        _run_batch(opts, done, abort)
     except KeyboardInterrupt:   # Ctrl-C or SIGTERM: this pair's partial files are gone
         done.interrupted = True
     finally:
@@ -506,6 +535,32 @@ def main(argv=None) -> int:
     if done.failed and len(opts.pairs) == 1 and done.bad_input:
         return 2   # the one pair's own speech or text was unusable: a bad input, nothing done
     return 1 if done.failed else 0
+
+
+def _run_batch(opts: Options, done, abort) -> None:
+    for i, pair in enumerate(opts.pairs, start=1):
+        bar = ProgressBar(f"[{i}/{len(opts.pairs)}] {pair.name}")
+        t = time.perf_counter()
+        try:
+            info = run_pair(pair, opts, bar, abort)
+        except (S2AGInputError, UsageError) as exc:
+            bar.done(f"FAILED: {exc}")
+            done.failed.append((pair.name, str(exc)))
+            # a file that appeared meanwhile is a clash with another writer, not bad input
+            done.bad_input = not isinstance(exc, batch.OutputAppeared)
+            continue
+        except Exception as exc:  # a bug or a Blender error: report it, go on
+            import traceback
+            traceback.print_exc()
+            bar.done(f"FAILED: {type(exc).__name__}: {exc}")
+            done.failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
+            continue
+        rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
+                    if "render_fps" in info else "")
+        bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of "
+                 f"style {info['style']}, "
+                 f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
+        done.results.append((pair.name, info))
 
 
 def _terminate(signum, _frame):

@@ -29,7 +29,8 @@ LJ = "speech/ljspeech"
 OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--blend", "--rig",
            "--out", "--outputs", "--overwrite", "--resolution", "--side-by-side", "--fps",
            "--style", "--samples", "--sample", "--seed", "--variation", "--expressiveness",
-           "--mirror", "--seed-bvh", "--seed-bvh-frame", "--weights", "--engine", "--verbose")
+           "--mirror", "--seed-bvh", "--seed-bvh-frame", "--weights", "--engine", "--verbose",
+           "--list-styles", "--start-from", "--blend-in", "--return-to-start", "--blend-out")
 
 
 def _wav_seconds(path) -> float:
@@ -75,6 +76,18 @@ def test_help_documents_every_option(env):
     assert "Exit status" in proc.stdout
 
 
+def test_list_styles_names_the_weights_licence_and_every_style(env):
+    installed, profile = env
+    proc = run_cli(installed, profile, "--list-styles")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    bundle = load_bundle(DEFAULT_WEIGHTS)
+    assert lines[0] == (f"s2ag_compact.safetensors: {len(bundle.speakers)} styles; licence: "
+                        f"{bundle.provenance['licence']}")
+    assert [ln.split(None, 1) for ln in lines[1:]] == [[str(i), n] for i, n in
+                                                      enumerate(bundle.speakers)]
+
+
 def test_one_pair_writes_every_output_and_a_summary(single):
     proc, out, _ = single
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -84,6 +97,11 @@ def test_one_pair_writes_every_output_and_a_summary(single):
     assert "1 of 1 done, 0 failed" in proc.stdout
     assert str(out / "LJ001-0004.mp4") in proc.stdout
     assert "[1/1] LJ001-0004 [" in proc.stderr and "rendering" in proc.stderr  # progress bar
+    # Only our own lines: none of Blender's EGL notices, 'Info: Saved ...', exporter prints.
+    ours = [ln for ln in proc.stdout.splitlines()] + [ln for ln in proc.stderr.splitlines()]
+    strangers = [ln for ln in ours if ln.strip() and not ln.startswith(
+        ("s2ag:", "  LJ001-0004: ", "[1/1] LJ001-0004 ", "\r"))]
+    assert not strangers, strangers
 
 
 def test_mp4_lasts_as_long_as_the_speech_and_carries_it(single):
