@@ -71,19 +71,31 @@ def _build_bones(arm_obj) -> None:
             bone.use_connect = connected
 
 
-def box_body(collection, arm_obj, name: str, boxes) -> object:
+BODY_COLOUR = (0.8, 0.8, 0.8, 1.0)
+ACCENT_COLOUR = (0.12, 0.1, 0.1, 1.0)   # the nose: dark, so the head's turn shows
+
+
+def box_body(collection, arm_obj, name: str, boxes, colours=(BODY_COLOUR, ACCENT_COLOUR)):
     """A mesh of boxes, each fully weighted to its bone and deformed by `arm_obj`.
 
-    boxes: (bone name, head, tail, (a, b) half-sizes across the bone), in armature space.
+    boxes: (bone name, head, tail, (a, b) half-sizes across the bone[, accent]), in armature
+    space; accent boxes get the second of `colours` (materials the viewport and Workbench
+    show), the others the first.
     """
-    verts, faces, groups = [], [], []
-    for bone, head, tail, half in boxes:
+    verts, faces, groups, accents = [], [], {}, []
+    for bone, head, tail, half, *accent in boxes:
         first = len(verts)
         verts.extend(_box(Vector(head), Vector(tail), half))
         faces.extend(tuple(first + i for i in face) for face in _BOX_FACES)
-        groups.append((bone, range(first, first + 8)))
+        groups.setdefault(bone, []).extend(range(first, first + 8))
+        accents.extend([bool(accent and accent[0])] * len(_BOX_FACES))
     mesh = bpy.data.meshes.new(name)
     mesh.from_pydata([tuple(v) for v in verts], [], faces)
+    for part, colour in zip(("", " Accent"), colours):
+        material = bpy.data.materials.new(name + part)
+        material.diffuse_color = colour
+        mesh.materials.append(material)
+    mesh.polygons.foreach_set("material_index", [int(a) for a in accents])
     bm = bmesh.new()  # boxes of any orientation: let Blender point every face outward
     bm.from_mesh(mesh)
     bmesh.ops.recalc_face_normals(bm, faces=bm.faces)
@@ -91,17 +103,21 @@ def box_body(collection, arm_obj, name: str, boxes) -> object:
     bm.free()
     body = bpy.data.objects.new(name, mesh)
     collection.objects.link(body)
-    for bone, indices in groups:
-        body.vertex_groups.new(name=bone).add(list(indices), 1.0, 'REPLACE')
+    for bone, indices in groups.items():
+        body.vertex_groups.new(name=bone).add(indices, 1.0, 'REPLACE')
     body.parent = arm_obj       # mesh space = armature space: the boxes sit on the rest bones
     body.modifiers.new("Armature", 'ARMATURE').object = arm_obj
     return body
 
 
+# A nose on the head's front (the character faces -Y): which way the head turns, at a glance.
+NOSE = ("head", (0, -0.11, 1.63), (0, -0.16, 1.62), (0.022, 0.02), True)
+
+
 def _build_body(collection, arm_obj):
     return box_body(collection, arm_obj, f"{NAME} Body",
                     [(name, head, tail, half)
-                     for name, (head, tail, _, _, half) in BONES.items()])
+                     for name, (head, tail, _, _, half) in BONES.items()] + [NOSE])
 
 
 def build(context):

@@ -59,15 +59,27 @@ def _deformed_meshes(obj) -> list:
         o.parent == obj or any(m.type == 'ARMATURE' and m.object == obj for m in o.modifiers))]
 
 
-def _stick_figure(obj, collection):
+def _stick_figure(obj, mapping, collection):
     """A box around each deforming bone, for a rig without a mesh of its own: Workbench
-    renders meshes only, and a preview of nothing helps nobody. Preview scene only."""
+    renders meshes only, and a preview of nothing helps nobody. A nose on the head shows
+    which way it faces, and a forearm that ends the chain gets a hand. Preview scene only."""
     bones = [b for b in obj.data.bones if b.use_deform] or list(obj.data.bones)
     boxes = [(b.name, b.head_local, b.tail_local, (0.18 * b.length,) * 2)
              for b in bones if b.length > 1e-6]
-    body = mannequin.box_body(collection, obj, f"{obj.name} S2AG preview body", boxes)
-    body.color = (0.95, 0.6, 0.3, 1.0)     # Workbench shows object colours (see stage)
-    return body
+    rest = rig.rest(obj, mapping)
+    forward = -Vector(retarget.armature_character_axes(rest, mapping)[:, 1].tolist())
+    head = obj.data.bones.get(mapping.get("head") or "")
+    if head is not None and head.length > 1e-6:
+        centre, size = (head.head_local + head.tail_local) / 2, head.length
+        boxes.append((head.name, centre + forward * (0.3 * size), centre + forward * (0.7 * size),
+                      (0.1 * size, 0.1 * size), True))
+    for slot in ("forearm.L", "forearm.R"):
+        arm = obj.data.bones.get(mapping.get(slot) or "")
+        if arm is not None and not arm.children and arm.length > 1e-6:
+            tip = arm.tail_local + (arm.tail_local - arm.head_local) * 0.35
+            boxes.append((arm.name, arm.tail_local, tip, (0.12 * arm.length, 0.05 * arm.length)))
+    return mannequin.box_body(collection, obj, f"{obj.name} S2AG preview body", boxes,
+                              ((0.95, 0.6, 0.3, 1.0), mannequin.ACCENT_COLOUR))
 
 
 def _duplicate(obj, action, offset: Vector, collection):
@@ -101,8 +113,10 @@ def _label_takes(scene, n: int, x0: float, width: float, size: float, bottom: fl
         curve.body = f"take {i}"
         curve.align_x = 'CENTER'
         curve.size = size
+        amber = bpy.data.materials.new(curve.name)   # on the dark backdrop: readable
+        amber.diffuse_color = (1.0, 0.8, 0.2, 1.0)
+        curve.materials.append(amber)
         label = bpy.data.objects.new(curve.name, curve)
-        label.color = (0.95, 0.95, 0.95, 1.0)
         scene.collection.objects.link(label)
         where = left * (x0 + width * i) + up * (bottom + 0.5 * size) + back * front
         label.matrix_world = Matrix.Translation(where) @ facing
@@ -116,7 +130,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
     left, back, up = (Vector(frame[:, i]) for i in range(3))
     if not _deformed_meshes(obj):
-        _stick_figure(obj, scene.collection)
+        _stick_figure(obj, mapping, scene.collection)
     rigs, width, span = [obj], 0.0, np.zeros((0, 3))
     if side_by_side > 1:
         keyframes.assign_take(obj, actions[0])
@@ -167,12 +181,12 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     render = scene.render
     render.engine = 'BLENDER_WORKBENCH'
     render.resolution_x, render.resolution_y, render.resolution_percentage = rx, ry, 100
-    if scene.world is None:                # no world renders black: a neutral grey backdrop
+    if scene.world is None:                # no world renders black: a dark slate backdrop
         scene.world = bpy.data.worlds.new("S2AG Preview")
-        scene.world.color = (0.25, 0.27, 0.3)
+        scene.world.color = (0.04, 0.045, 0.055)
     scene.display.render_aa = 'OFF'        # previews: speed over smooth edges
     scene.display.shading.light = 'STUDIO'
-    scene.display.shading.color_type = 'OBJECT'
+    scene.display.shading.color_type = 'MATERIAL'   # the meshes' own viewport colours
     render.use_compositing = False
     render.film_transparent = False
     image = render.image_settings

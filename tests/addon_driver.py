@@ -86,6 +86,17 @@ def _expected_world(obj, dir_vec, skeleton):
     return d @ skeleton.TED_TO_BLENDER.astype(np.float64).T @ rot.T
 
 
+def _nose(body):
+    """(accent faces, whether every one of their vertices moves with the head alone)."""
+    head = body.vertex_groups["head"].index
+    faces = [p for p in body.data.polygons if p.material_index == 1]
+    on_head = all(len(body.data.vertices[v].groups) == 1
+                  and body.data.vertices[v].groups[0].group == head
+                  for p in faces for v in p.vertices)
+    return [len(faces), on_head, [tuple(round(c, 2) for c in m.diffuse_color)
+                                  for m in body.data.materials]]
+
+
 def _max_angle_deg(a, b):
     cos = np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)
     return float(np.degrees(np.arccos(cos)).max())
@@ -142,7 +153,8 @@ def happy_path(bpy, pipeline, skeleton, r, weights, wav, work):
     r["mannequin"] = {"name": obj.name, "type": obj.type, "bones": len(obj.data.bones),
                       "children": [c.type for c in obj.children],
                       "deform": [m.type for c in obj.children for m in c.modifiers],
-                      "placeholder_kept": bpy.data.objects["S2AG Mannequin"].type == 'EMPTY'}
+                      "placeholder_kept": bpy.data.objects["S2AG Mannequin"].type == 'EMPTY',
+                      "nose": _nose(obj.children[0])}
     # Anywhere, any way up: the rig must still face its own way.
     obj.location = (1.0, 2.0, 0.5)
     obj.rotation_euler = (0.0, 0.0, math.radians(90))

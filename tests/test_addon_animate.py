@@ -47,6 +47,8 @@ def test_mannequin_is_a_rig_with_a_deformed_mesh_and_never_replaces_an_object(ru
     assert m["name"] == "S2AG Mannequin.001" and m["placeholder_kept"], m
     assert m["type"] == "ARMATURE" and m["bones"] == 13
     assert m["children"] == ["MESH"] and m["deform"] == ["ARMATURE"]
+    faces, on_head, colours = m["nose"]   # a dark nose on the head shows where it faces
+    assert faces == 6 and on_head and colours[1] < colours[0], m["nose"]
 
 
 def test_detect_bones_maps_every_slot_of_the_mannequin(run):

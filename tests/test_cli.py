@@ -199,6 +199,11 @@ def test_side_by_side_preview_shows_several_takes(env, data_dir, tmp_path):
     assert min(thirds) > 0.1, thirds   # three figures, each moving
     figure = (frames[0] != np.median(frames[0])).mean(axis=0)
     assert all(figure[i * 64:(i + 1) * 64].max() > 0.1 for i in range(3)), "three figures"
+    # "take i" under each figure, bright on the dark backdrop (they were grey on grey).
+    labels = gray_frames(tmp_path / "LJ001-0002.mp4", 320, 180)[10, 150:]
+    for i in range(3):
+        third = labels[:, i * 106:(i + 1) * 106].astype(np.float64)
+        assert third.max() - np.median(third) > 80, (i, third.max(), np.median(third))
 
 
 def _two_pairs(data_dir, folder):
