@@ -7,7 +7,8 @@
 #   make lint       ruff only
 #   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
 #   make figures    the gesture figures of the bundled model and the rule baseline
-#   make extension  validate the manifest and build dist/s2ag-<version>.zip
+#   make extension  validate the manifest; build dist/s2ag-<version>.zip (platform: no weights)
+#                   and dist/s2ag-<version>-full.zip (with the CC BY-NC weights)
 #   make clean      remove build outputs (keeps .venv; `make distclean` removes it too)
 
 SHELL := /bin/bash
@@ -121,8 +122,7 @@ figures: venv
 
 extension: venv
 	$(PY) "$(BLENDER_EXT)" validate --valid-tags "$(BLENDER_TAGS)" .
-	mkdir -p "$(DIST)"
-	$(PY) "$(BLENDER_EXT)" build --valid-tags "$(BLENDER_TAGS)" --source-dir . --output-dir "$(DIST)"
+	$(PY) tools/build_extension.py --out "$(DIST)"
 
 clean:
 	rm -rf "$(DIST)" build out .pytest_cache .ruff_cache

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import takes
+from . import takes, weights_cache
 
 
 class S2AG_UL_bone_map(bpy.types.UIList):
@@ -89,6 +89,8 @@ class S2AG_PT_main(bpy.types.Panel):
     def _style(self, layout, settings):
         box = layout.box()
         box.label(text="Style", icon='POSE_HLT')
+        if not settings.weights_path and not weights_cache.bundled_weights_installed():
+            box.label(text=weights_cache.NO_MODEL_LINE, icon='ERROR')
         box.prop(settings, "style")
         box.prop(settings, "n_samples")
         box.prop(settings, "seed")

@@ -16,11 +16,19 @@ from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import DEFAULT_WEIGHTS
 
 NO_BUNDLED_WEIGHTS = ("no trained weights are bundled in this build; choose a weights file (the "
-                      "S2AG panel's Weights, or --weights on the command line)")
+                      "S2AG panel's Weights, or --weights on the command line): "
+                      "s2ag_compact.safetensors comes with the project's full build "
+                      "(s2ag-<version>-full.zip, CC BY-NC 4.0)")
+NO_MODEL_LINE = "No S2AG model installed: choose a Weights file (the full build has one)"
 
 _lock = threading.Lock()
 _bundles: dict = {}   # key -> ModelBundle or the S2AGInputError it raised
 _engines: dict = {}   # (key, engine choice) -> engine
+
+
+def bundled_weights_installed() -> bool:
+    """False in the platform build, which ships no model."""
+    return DEFAULT_WEIGHTS.is_file()
 
 
 def weights_file(chosen: str) -> Path:

@@ -1,0 +1,101 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Build the extension's two zips from this tree with Blender's own builder (`make extension`).
+
+    python tools/build_extension.py [--out dist]
+
+- `s2ag-<version>.zip`, the platform build: the code (GPL-3.0-or-later) and the public-domain
+  demo speech, no model. The Blender Extensions Platform requires assets to be CC0, and the
+  bundled weights are CC BY-NC 4.0 (the motion they were trained on), so they stay out; the
+  panel and the command line then ask for a weights file.
+- `s2ag-<version>-full.zip`, for direct installs: the same plus the trained weights, with both
+  licences in its manifest.
+
+Each is validated by the builder before it is written. Run with the bpy module's Python.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = ("__init__.py", "blender_manifest.toml", "LICENSE", "README.md", "model_runtime",
+           "s2ag_blender")
+WEIGHTS = "model_runtime/weights/s2ag_compact.safetensors"
+PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
+
+
+def _bpy_file(rel: str) -> Path:
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or spec.origin is None:
+        sys.exit("build_extension: bpy is not installed here (run `make venv`)")
+    return sorted(Path(spec.origin).parent.glob(f"*/{rel}"))[-1]
+
+
+def _builder(*args) -> None:
+    cmd = [sys.executable, str(_bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")),
+           *args, "--valid-tags", str(_bpy_file("scripts/modules/_bpy_internal/extensions/"
+                                                 "tags.py"))]
+    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise RuntimeError(f"Blender's builder failed: {' '.join(cmd)}\n{proc.stdout}"
+                           f"{proc.stderr}")
+
+
+def _version() -> str:
+    text = (REPO / "blender_manifest.toml").read_text(encoding="utf-8")
+    return re.search(r'^version = "([^"]+)"', text, re.M).group(1)
+
+
+def platform_tree(dest: Path) -> Path:
+    """What ships, without the weights, and a manifest naming the code's licence only."""
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "training")
+    for name in SHIPPED:
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=ignore)
+        else:
+            shutil.copy2(src, dest / name)
+    (dest / WEIGHTS).unlink(missing_ok=True)
+    manifest = dest / "blender_manifest.toml"
+    text, n = re.subn(r"^license = \[.*\]$", PLATFORM_LICENCE,
+                      manifest.read_text(encoding="utf-8"), flags=re.M)
+    if n != 1:
+        raise RuntimeError("blender_manifest.toml: expected one `license = [...]` line")
+    manifest.write_text(text, encoding="utf-8")
+    return dest
+
+
+def build(out: Path) -> tuple[Path, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    version = _version()
+    full = out / f"s2ag-{version}-full.zip"
+    platform = out / f"s2ag-{version}.zip"
+    if not (REPO / WEIGHTS).is_file():
+        raise RuntimeError(f"{WEIGHTS} is missing: the full build needs the trained weights")
+    _builder("build", "--source-dir", str(REPO), "--output-filepath", str(full))
+    with tempfile.TemporaryDirectory(prefix="s2ag-platform-") as tmp:
+        tree = platform_tree(Path(tmp))
+        _builder("build", "--source-dir", str(tree), "--output-filepath", str(platform))
+    for zip_path in (platform, full):
+        _builder("validate", str(zip_path))
+    return platform, full
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(REPO / "dist"), help="folder for the zips")
+    args = ap.parse_args(argv)
+    for path in build(Path(args.out)):
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
