@@ -129,3 +129,12 @@ def test_the_bundled_model_follows_the_speech(data_dir):
     fig = gf.figures(gen, pick, lengths, takes=4, styles=[0, n // 2, n - 1])
     assert fig["reversed_over_seed"] >= REVERSED_OVER_SEED_MIN, fig
     assert fig["pause_over_speaking"] <= PAUSE_OVER_SPEAKING_MAX, fig
+
+
+def test_the_default_folders_are_the_shared_data_beside_the_repository():
+    from pathlib import Path
+
+    from model_runtime.training.corpus import build
+    shared = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+    assert build.DEFAULT_DATA == shared
+    assert gf.DEFAULT_SPEECH == shared / "speech"

@@ -55,7 +55,7 @@ from ...timing import FPS, N_POSES, WINDOW_SAMPLES
 from ...timing import SAMPLE_RATE as SR
 from . import bandai, compose, pauses, prosody, speech_sources, store, texts, tts
 
-DEFAULT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+DEFAULT_DATA = Path(__file__).resolve().parents[4] / "shared" / "data"   # beside the repo
 DEFAULT_MINUTES = 600.0  # planned; espeak runs faster than planned: 420 gave 309 min
 SPLITS = ("train", "val", "val_voice", "test_actor", "test_both")
 # split -> (held-out voices?, held-out actor?)

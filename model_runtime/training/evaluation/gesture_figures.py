@@ -68,7 +68,7 @@ PAUSE_SETTLE_S = 0.4
 STRIDE_FRAMES = timing.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
-DEFAULT_SPEECH = Path(__file__).resolve().parents[3] / "shared" / "data" / "speech"
+DEFAULT_SPEECH = Path(__file__).resolve().parents[4] / "shared" / "data" / "speech"
 
 
 @dataclass
