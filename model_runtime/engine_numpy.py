@@ -8,6 +8,8 @@ GRU gates pre-scaled) so that inference is a short chain of matrix products.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numpy.lib.stride_tricks import as_strided, sliding_window_view
 
@@ -123,6 +125,7 @@ class GRU:
             for d, (_, _, w, b_hn) in enumerate(dirs):
                 w_hh[d, :hidden], w_hh[d, hidden, 2 * hidden:] = w, b_hn
             self.layers.append((w_in, b_in, w_hh))
+        self._products = {}   # (layer, batch) -> the step product chosen for it
 
     def input_weights(self, layer: int = 0) -> tuple[np.ndarray, np.ndarray]:
         return self.layers[layer][0], self.layers[layer][1]
@@ -132,10 +135,33 @@ class GRU:
         for i, (w_in, b_in, w_hh) in enumerate(self.layers):
             proj = first_projection if (i == 0 and first_projection is not None) else \
                 matmul(x, w_in) + b_in
-            x = self._run(proj, w_hh)
+            x = self._run(proj, w_hh, self._step_product(i, w_hh, proj.shape[0]))
         return x
 
-    def _run(self, proj, w_hh):
+    def _step_product(self, layer: int, w_hh: np.ndarray, batch: int):
+        """state (2, B, H+1) @ W_hh (2, H+1, 3H) -> gh, as one stacked product or as one
+        product per gate. Past a few hundred columns OpenBLAS can leave its small-matrix path
+        (the paper's 900 columns at 8 samples ran 2x slower than three 300-column products
+        on one CPU, and 30 % faster on another): each (layer, batch) is timed once, both
+        ways, and split only where that is faster and gives exactly the same numbers."""
+        key = (layer, batch)
+        if key not in self._products:
+            hid = self.hidden
+            gates = [(np.ascontiguousarray(w_hh[..., g * hid:(g + 1) * hid]),
+                      slice(g * hid, (g + 1) * hid)) for g in range(3)]
+
+            def stacked(state, out):
+                np.matmul(state, w_hh, out=out)
+
+            def per_gate(state, out):
+                for w, cols in gates:
+                    np.matmul(state, w, out=out[..., cols])
+
+            self._products[key] = _faster_if_same(stacked, per_gate, (2, batch, hid + 1),
+                                                  (2, batch, 3 * hid))
+        return self._products[key]
+
+    def _run(self, proj, w_hh, product):
         """Both directions at once: step s advances the forward pass at frame s and the
         backward pass at frame T-1-s. Time-major, so each step is one stacked
         (2, B, H+1) @ (2, H+1, 3H) product (the layout OpenBLAS runs fastest for a few
@@ -159,7 +185,7 @@ class GRU:
         # most of a step, and allocation is most of that.
         for s in range(steps):
             h, new = h_of[s], h_of[s + 1]
-            np.matmul(states[s], w_hh, out=gh)
+            product(states[s], gh)
             np.add(p_rz[s], gh_rz, out=rz)
             np.tanh(rz, out=rz)
             rz += 1.0                                   # 2 * sigmoid for r and z
@@ -174,6 +200,24 @@ class GRU:
         fwd = out[:, 0].transpose(1, 0, 2)
         bwd = out[::-1, 1].transpose(1, 0, 2)
         return np.concatenate([fwd, bwd], axis=2)
+
+
+def _faster_if_same(first, second, in_shape, out_shape, rounds: int = 12):
+    """`second` where it gives first's numbers exactly and runs faster here, else `first`."""
+    state = np.random.default_rng(0).standard_normal(in_shape).astype(F32)
+    a, b = np.empty(out_shape, F32), np.empty(out_shape, F32)
+    first(state, a)
+    second(state, b)
+    if not np.array_equal(a, b):
+        return first
+    best = {}
+    for f, out in ((first, a), (second, b)):
+        f(state, out)                                      # warm
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            f(state, out)
+        best[f] = time.perf_counter() - t0
+    return second if best[second] < 0.9 * best[first] else first
 
 
 # ------------------------------------------------------------------------- encoders
