@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Train S2AG on a corpus built by `model_runtime.corpus.build` (or converted from TED).
+"""Train S2AG on a corpus built by `model_runtime.training.corpus.build` (or converted from TED).
 
     python -m model_runtime.training.train --corpus DIR --preset compact|paper
         --variant s2ag|no_mfcc|no_affective --out DIR [--epochs N] [--batch 128] [--seed 0]
