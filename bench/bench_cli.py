@@ -30,7 +30,7 @@ from bench_addon import _runtime, _write_wav   # this folder is on sys.path as a
 
 REPO = Path(__file__).resolve().parents[1]
 MANIFEST = REPO.parent / "shared" / "data" / "speech" / "manifest.json"
-RENDER_TARGET_FPS = 24.0
+RENDER_TARGET_FPS = 60.0   # previews at 60 frames a second (the speed issue's goal)
 
 
 def write_speech(path: Path, seconds: float, offset: int = 0) -> Path:

@@ -185,6 +185,11 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
         scene.world = bpy.data.worlds.new("S2AG Preview")
         scene.world.color = (0.04, 0.045, 0.055)
     scene.display.render_aa = 'OFF'        # previews: speed over smooth edges
+    # AgX's tone mapping costs about 5 ms a frame at 480x270 and the sequencer pass 2 ms;
+    # a preview of flat colours needs neither (40 -> 56 frames a second measured). The sound
+    # strips are still mixed into the video: that is the encoder's, not the sequencer pass.
+    scene.view_settings.view_transform = 'Standard'
+    render.use_sequencer = False
     scene.display.shading.light = 'STUDIO'
     scene.display.shading.color_type = 'MATERIAL'   # the meshes' own viewport colours
     render.use_compositing = False
