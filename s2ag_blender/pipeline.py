@@ -77,13 +77,15 @@ def choices_from_settings(context) -> Choices:
     settings = scene.s2ag
     obj = rig.target_armature(context, settings)
     speech = audio_source.gather(scene, settings)
+    # text strips are timed against the sound strip; the keys may start at the playhead
+    track = text_sources.gather(scene, settings, speech.start_frame)
     if not (settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'):
         speech = dataclasses.replace(speech, start_frame=scene.frame_current)
     if settings.style == "":   # the stored choice is not in these weights' list
         raise S2AGInputError("the style chosen in the S2AG panel is not in these weights: "
                              "pick one of theirs")
     return Choices(
-        obj=obj, speech=speech, track=text_sources.gather(scene, settings, speech.start_frame),
+        obj=obj, speech=speech, track=track,
         weights_path=bpy.path.abspath(settings.weights_path) if settings.weights_path else "",
         engine=settings.engine, style=settings.style, n_samples=int(settings.n_samples),
         seed=int(settings.seed), variation=float(settings.variation),

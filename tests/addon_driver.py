@@ -251,6 +251,13 @@ def srt_mirror_run(bpy, pipeline, skeleton, r, obj_name, wav, work):
     mapping = {row.slot: row.bone for row in settings.bone_map if row.bone}
     r["srt_direction_error_deg"], _ = _direction_error(
         bpy, scene, obj, mapping, 40, _expected_world(obj, d, skeleton))
+    # Keys from the playhead, text from the text strips: the strips are still timed against
+    # the sound strip, not the playhead.
+    settings.text_source = 'STRIPS'
+    at_playhead = pipeline.prepare(bpy.context).request.line_timings
+    settings.start_at = 'STRIP'
+    at_strip = pipeline.prepare(bpy.context).request.line_timings
+    r["strip_text_follows_the_sound"] = [bool(at_strip), at_playhead == at_strip]
     settings.mirror, settings.expressiveness, settings.n_samples = False, 1.0, 8
     settings.start_at, settings.text_source = 'STRIP', 'STRIPS'
     scene.render.fps = 24

@@ -98,6 +98,7 @@ def test_bones_point_where_the_motion_points(run):
     assert r["srt_new_actions"] == take_names(3)
     assert r["srt_assigned"] == take_names(2)[1]
     assert r["srt_direction_error_deg"] < 2.0
+    assert r["strip_text_follows_the_sound"] == [True, True]   # keys at the playhead
 
 
 def test_one_undo_removes_the_whole_batch(run):
