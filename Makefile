@@ -28,14 +28,6 @@ VENV_STAMP := $(VENV)/.s2ag-packages-$(shell echo "$(PIP_PACKAGES)" | md5sum | c
 SYSDEPS := espeak-ng sox ffmpeg libegl1 libegl-mesa0 libgl1-mesa-dri libxrender1 \
 	libxkbcommon0 libsm6 libxi6 libxxf86vm1 libx11-6
 
-# Blender's extension validator/builder and its list of allowed tags, inside the bpy wheel.
-# find_spec locates bpy without importing it.
-BPY_FILE = $(shell $(PY) -c 'import importlib.util, pathlib; \
-	root = pathlib.Path(importlib.util.find_spec("bpy").origin).parent; \
-	print(sorted(root.glob("*/$(1)"))[-1])')
-BLENDER_EXT = $(call BPY_FILE,scripts/addons_core/bl_pkg/cli/blender_ext.py)
-BLENDER_TAGS = $(call BPY_FILE,scripts/modules/_bpy_internal/extensions/tags.py)
-
 # A second, torch-free environment on numpy 2.x: Blender 5.1+ ships numpy 2, so the numpy
 # engine is tested there too (tests/test_numpy2_engine.py).
 VENV_NP2 ?= .venv-numpy2
@@ -121,7 +113,6 @@ figures: venv
 	$(PY) -m model_runtime.training.evaluation.gesture_figures --model bundled=model_runtime/weights/s2ag_compact.safetensors --rules --out out/figures
 
 extension: venv
-	$(PY) "$(BLENDER_EXT)" validate --valid-tags "$(BLENDER_TAGS)" .
 	$(PY) tools/build_extension.py --out "$(DIST)"
 
 clean:

@@ -118,20 +118,17 @@ def wav_truncation(path) -> str | None:
         return None
     if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
         return None
-    offset, byte_rate = 12, 0
-    while offset + 8 <= len(head):
-        chunk_id = head[offset:offset + 4]
-        (n,) = struct.unpack_from("<I", head, offset + 4)
-        if chunk_id == b"fmt " and offset + 20 <= len(head):
-            (byte_rate,) = struct.unpack_from("<I", head, offset + 16)
+    byte_rate = 0
+    for chunk_id, n, at in _chunk_spans(head):
+        if chunk_id == b"fmt " and at + 12 <= len(head):
+            (byte_rate,) = struct.unpack_from("<I", head, at + 8)
         if chunk_id == b"data":
-            have = size - (offset + 8)
+            have = size - at
             if n in (0, 0xFFFFFFFF) or have >= n or not byte_rate:
                 return None
             return (f"the WAV file {path} ends early: its header promises "
                     f"{n / byte_rate:.2f} s of sound but the file holds {have / byte_rate:.2f} s "
                     "(cut off while it was written or copied?); only what is there is animated")
-        offset += 8 + n + (n & 1)
     return None
 
 
@@ -169,14 +166,18 @@ def _riff_chunks(data: bytes, path: Path) -> dict[bytes, bytes]:
             what = "empty (0 bytes)"
         raise S2AGInputError(f"audio file {path} is {what}; {_CONVERT_HINT}")
     chunks: dict[bytes, bytes] = {}
+    for chunk_id, size, at in _chunk_spans(data):
+        chunks.setdefault(chunk_id, data[at:at + size])  # a short last chunk keeps what is there
+    return chunks
+
+
+def _chunk_spans(data: bytes):
+    """(id, declared size, body offset) of each top-level chunk after the RIFF/WAVE header."""
     offset = 12
     while offset + 8 <= len(data):
-        chunk_id = data[offset:offset + 4]
         (size,) = struct.unpack_from("<I", data, offset + 4)
-        body = data[offset + 8:offset + 8 + size]  # a short last chunk keeps what is there
-        chunks.setdefault(chunk_id, body)
+        yield data[offset:offset + 4], size, offset + 8
         offset += 8 + size + (size & 1)  # chunks are padded to even length
-    return chunks
 
 
 def _parse_fmt(fmt: bytes, path: Path) -> tuple[int, int, int, int]:

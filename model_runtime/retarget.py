@@ -333,16 +333,19 @@ def limb_ends(bones: Mapping[str, tuple], mapping: Mapping) -> dict[str, str]:
         if b not in bones:
             continue
         head, y = np.asarray(bones[b][1], np.float64), np.asarray(bones[b][2], np.float64)
-        offset = {c: np.asarray(bones[c][1], np.float64) - head for c in bones if c != b}
+
+        def reach(c, head=head):   # how far bone c's head lies from this bone's
+            return float(np.linalg.norm(np.asarray(bones[c][1], np.float64) - head))
+
         nxt = m.get(NEXT_SLOT.get(slot))
-        apart = [c for c in children.get(b, []) if np.linalg.norm(offset[c]) > 1e-9]
-        if nxt in bones and descends(nxt, b) and np.linalg.norm(offset[nxt]) > 1e-9:
+        apart = [c for c in children.get(b, []) if reach(c) > 1e-9]
+        if nxt in bones and descends(nxt, b) and reach(nxt) > 1e-9:
             end = nxt
         elif apart:
-            end = max(apart, key=lambda c: np.linalg.norm(offset[c]))
+            end = max(apart, key=reach)
         else:
             continue
-        d = offset[end] / np.linalg.norm(offset[end])
+        d = (np.asarray(bones[end][1], np.float64) - head) / reach(end)
         if np.dot(d, y) / max(np.linalg.norm(y), 1e-12) < np.cos(np.radians(LIMB_DEGREES)):
             out[b] = end
     return out

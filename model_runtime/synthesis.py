@@ -14,6 +14,7 @@ The batch axis carries K style samples: K takes come out of one pass.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -65,6 +66,7 @@ class WindowGeometry:
     def samples(self) -> int:
         return window_samples(self.n_poses)        # 36266
 
+    @functools.cached_property
     def blend(self) -> tuple[np.ndarray, np.ndarray]:
         """(previous, next) weights of the seed frames' cross-fade: 0.8..0.2, 0.2..0.8."""
         k = np.arange(1, self.n_seed + 1, dtype=np.float64)
@@ -231,6 +233,6 @@ def place_window(out: np.ndarray, raw: np.ndarray, k: int,
     if k == 0:
         out[:, :n] = raw
         return
-    prev, new = geometry.blend()
+    prev, new = geometry.blend
     out[:, at:at + n_seed] = out[:, at:at + n_seed] * prev + raw[:, :n_seed] * new
     out[:, at + n_seed:at + n] = raw[:, n_seed:]

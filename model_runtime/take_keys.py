@@ -37,11 +37,18 @@ class Shaping:
     blend_out_s: float | None = None
 
     def __post_init__(self):
-        for name in ("blend_in_s", "blend_out_s"):
-            v = getattr(self, name)
+        for name, v in (("the blend in", self.blend_in_s), ("the blend out", self.blend_out_s)):
             if v is not None and not (np.isfinite(v) and 0 <= v <= MAX_BLEND_S):
-                raise S2AGInputError(f"the {name.split('_')[1]} blend must be 0 to "
-                                     f"{MAX_BLEND_S:g} seconds; got {v}")
+                raise S2AGInputError(f"{name} must be 0 to {MAX_BLEND_S:g} seconds; got {v}")
+
+    @classmethod
+    def of_options(cls, expressiveness, mirror, from_current_pose: bool, blend_in,
+                   back_to_start: bool, blend_out) -> Shaping:
+        """The panel's and the command line's options: the take eases in only when it starts
+        from the current pose, and out only when asked to return to it."""
+        return cls(float(expressiveness), bool(mirror),
+                   float(blend_in) if from_current_pose else 0.0,
+                   float(blend_out) if back_to_start else None)
 
 
 def shaped_directions(dir_vec: np.ndarray, mean_dir_vec, expressiveness: float = 1.0,

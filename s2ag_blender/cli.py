@@ -35,7 +35,6 @@ from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
 from ..model_runtime.timing import FPS as MODEL_FPS
-from ..model_runtime.take_keys import MAX_BLEND_S
 from . import audio_source, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
@@ -141,6 +140,7 @@ class Options:
     plan: dict
     resolution: tuple
     fps: tuple | None
+    shaping: take_keys.Shaping
 
 
 def _fps(value: float | None):
@@ -209,9 +209,12 @@ def check_options(args) -> Options:
         raise UsageError(f"--side-by-side must be 1-{args.samples} (at most --samples)")
     if not all(math.isfinite(v) and v >= 0 for v in (args.variation, args.expressiveness)):
         raise UsageError("--variation and --expressiveness must be finite numbers, 0 or more")
-    for flag, v in (("--blend-in", args.blend_in), ("--blend-out", args.blend_out)):
-        if not (math.isfinite(v) and 0 <= v <= MAX_BLEND_S):
-            raise UsageError(f"{flag} must be 0 to {MAX_BLEND_S:g} seconds; got {v}")
+    try:
+        shaping = take_keys.Shaping.of_options(args.expressiveness, args.mirror,
+                                               args.start_from == "current", args.blend_in,
+                                               args.return_to_start, args.blend_out)
+    except S2AGInputError as exc:   # --blend-in / --blend-out out of range
+        raise UsageError(str(exc)) from None
     if args.rig is not None and args.blend is None:
         raise UsageError("--rig names an armature in --blend; give the .blend too")
     for flag, value in (("--seed", args.seed), ("--seed-bvh-frame", args.seed_bvh_frame)):
@@ -239,7 +242,7 @@ def check_options(args) -> Options:
     # Never overwrite what we read: the .blend, the seed, the weights, the manifest, speech.
     plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite,
                               inputs=(args.blend, args.seed_bvh, args.weights, args.manifest))
-    return Options(args, pairs, kinds, out_dir, plan, resolution, fps)
+    return Options(args, pairs, kinds, out_dir, plan, resolution, fps, shaping)
 
 
 # --------------------------------------------------------------------------- one pair
@@ -320,10 +323,7 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
         obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
         weights_path=str(a.weights.resolve()) if a.weights else "", engine=a.engine,
         style=a.style, n_samples=a.samples, seed=a.seed, variation=a.variation,
-        shaping=take_keys.Shaping(
-            expressiveness=a.expressiveness, mirror=a.mirror,
-            blend_in_s=a.blend_in if a.start_from == "current" else 0.0,
-            blend_out_s=a.blend_out if a.return_to_start else None),
+        shaping=opts.shaping,
         seed_bvh=(str(a.seed_bvh.resolve()), a.seed_bvh_frame) if a.seed_bvh else None,
         chosen_sample=a.sample)
 

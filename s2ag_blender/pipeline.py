@@ -89,10 +89,9 @@ def choices_from_settings(context) -> Choices:
         weights_path=bpy.path.abspath(settings.weights_path) if settings.weights_path else "",
         engine=settings.engine, style=settings.style, n_samples=int(settings.n_samples),
         seed=int(settings.seed), variation=float(settings.variation),
-        shaping=take_keys.Shaping(
-            expressiveness=float(settings.expressiveness), mirror=bool(settings.mirror),
-            blend_in_s=float(settings.blend_in) if settings.start_from == 'CURRENT' else 0.0,
-            blend_out_s=float(settings.blend_out) if settings.return_to_start else None),
+        shaping=take_keys.Shaping.of_options(
+            settings.expressiveness, settings.mirror, settings.start_from == 'CURRENT',
+            settings.blend_in, settings.return_to_start, settings.blend_out),
         seed_bvh=((bpy.path.abspath(settings.seed_bvh), int(settings.seed_bvh_frame))
                   if settings.seed_bvh else None),
         nla=bool(settings.push_to_nla), chosen_sample=int(settings.style_sample))

@@ -6,7 +6,6 @@ as ``python -I DRIVER ZIP ARGS...`` with Blender's profile folders in a temporar
 exactly as tests/blender_install_helper.py does, and prints one ``RESULT:`` JSON line.
 """
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -14,25 +13,13 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _bpy_file(rel: str) -> Path:
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or spec.origin is None:
-        raise RuntimeError("bpy is not installed (run `make venv`)")
-    return sorted(Path(spec.origin).parent.glob(f"*/{rel}"))[-1]
+sys.path.insert(0, str(REPO / "tools"))
+from build_extension import run_builder  # noqa: E402
 
 
 def build_zip(out_dir: Path, source: Path = REPO) -> Path:
-    """Blender's own builder, as `make extension` runs it."""
-    builder = _bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")
-    tags = _bpy_file("scripts/modules/_bpy_internal/extensions/tags.py")
-    proc = subprocess.run(
-        [sys.executable, str(builder), "build", "--valid-tags", str(tags),
-         "--source-dir", str(source), "--output-dir", str(out_dir)],
-        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
-    if proc.returncode != 0:
-        raise RuntimeError(proc.stdout + proc.stderr)
+    """Blender's own builder on the tree (the full build, with the weights)."""
+    run_builder("build", "--source-dir", source, "--output-dir", out_dir)
     return sorted(out_dir.glob("*.zip"))[-1]
 
 

@@ -6,7 +6,6 @@ these tests need no Blender binary. The install runs in a subprocess: bpy can be
 only once per process, and its profile folders are pointed at tmp_path.
 """
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -17,6 +16,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tools"))
+import build_extension  # noqa: E402
 HELPER = Path(__file__).with_name("blender_install_helper.py")
 
 # What the zip may hold at its top level, and what it must hold.
@@ -40,25 +41,14 @@ REQUIRED_FILES = {
 }
 
 
-def _bpy_file(rel: str) -> Path:
-    """A file inside the installed bpy wheel, found without importing bpy."""
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or spec.origin is None:
-        pytest.fail("bpy is not installed (run `make venv`)")
-    found = sorted(Path(spec.origin).parent.glob(f"*/{rel}"))
-    if not found:
-        pytest.fail(f"{rel} not found in the bpy wheel")
-    return found[-1]
-
-
 @pytest.fixture(scope="module")
 def blender_ext():
-    return _bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")
+    return build_extension.blender_ext_path()
 
 
 @pytest.fixture(scope="module")
 def valid_tags():
-    return _bpy_file("scripts/modules/_bpy_internal/extensions/tags.py")
+    return build_extension.valid_tags_path()
 
 
 def _run_ext(blender_ext, *args, cwd=None):

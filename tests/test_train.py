@@ -122,7 +122,7 @@ def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
     """Self-seeded rows get the generator's own last 4 frames of the earlier window as seed and
     a target ramping from that seed to the captured motion; other rows keep captured seeds."""
     from model_runtime.training.corpus.store import Corpus
-    from model_runtime.training.step import SEED_RAMP
+    from model_runtime.synthesis import WindowGeometry
     data = train.WindowData(Corpus(corpus_dir), "train", "s2ag")
     idx = np.flatnonzero(data.previous >= 0)[:6]
     assert len(idx) == 6
@@ -143,7 +143,8 @@ def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
                            prev.speakers[:3])[0][:, -4:]
     assert train.torch.allclose(seeded.pre_seq[:3, :4, :-1], tail, atol=1e-6)
     assert train.torch.equal(seeded.pre_seq[3:], batch.pre_seq[3:])
-    ramp = train.torch.tensor(SEED_RAMP).view(1, -1, 1)
+    ramp = train.torch.tensor([0.2, 0.4, 0.6, 0.8]).view(1, -1, 1)   # synthesis' cross-fade
+    assert WindowGeometry().blend[1][:, 0].tolist() == ramp.view(-1).tolist()
     assert train.torch.allclose(target[:3, :4], tail * (1 - ramp) + batch.target[:3, :4] * ramp,
                                 atol=1e-6)
     assert train.torch.equal(target[:3, 4:], batch.target[:3, 4:])

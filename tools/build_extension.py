@@ -31,18 +31,33 @@ WEIGHTS = "model_runtime/weights/s2ag_compact.safetensors"
 PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
 
 
-def _bpy_file(rel: str) -> Path:
+def bpy_file(rel: str) -> Path:
+    """A file inside the installed bpy wheel, found without importing bpy."""
     spec = importlib.util.find_spec("bpy")
     if spec is None or spec.origin is None:
-        sys.exit("build_extension: bpy is not installed here (run `make venv`)")
-    return sorted(Path(spec.origin).parent.glob(f"*/{rel}"))[-1]
+        raise RuntimeError("bpy is not installed here (run `make venv`)")
+    found = sorted(Path(spec.origin).parent.glob(f"*/{rel}"))
+    if not found:
+        raise RuntimeError(f"{rel} is not in this bpy wheel")
+    return found[-1]
 
 
-def _builder(*args) -> None:
-    cmd = [sys.executable, str(_bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")),
-           *args, "--valid-tags", str(_bpy_file("scripts/modules/_bpy_internal/extensions/"
-                                                 "tags.py"))]
-    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+def blender_ext_path() -> Path:
+    """Blender's extension validator and builder."""
+    return bpy_file("scripts/addons_core/bl_pkg/cli/blender_ext.py")
+
+
+def valid_tags_path() -> Path:
+    """Blender's list of the tags a manifest may use."""
+    return bpy_file("scripts/modules/_bpy_internal/extensions/tags.py")
+
+
+def run_builder(*args) -> None:
+    """`blender_ext.py ARGS --valid-tags ...`; RuntimeError with its output when it fails."""
+    cmd = [sys.executable, str(blender_ext_path()), *map(str, args),
+           "--valid-tags", str(valid_tags_path())]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                          stdin=subprocess.DEVNULL)
     if proc.returncode != 0:
         raise RuntimeError(f"Blender's builder failed: {' '.join(cmd)}\n{proc.stdout}"
                            f"{proc.stderr}")
@@ -79,12 +94,13 @@ def build(out: Path) -> tuple[Path, Path]:
     platform = out / f"s2ag-{version}.zip"
     if not (REPO / WEIGHTS).is_file():
         raise RuntimeError(f"{WEIGHTS} is missing: the full build needs the trained weights")
-    _builder("build", "--source-dir", str(REPO), "--output-filepath", str(full))
+    run_builder("validate", REPO)
+    run_builder("build", "--source-dir", REPO, "--output-filepath", full)
     with tempfile.TemporaryDirectory(prefix="s2ag-platform-") as tmp:
         tree = platform_tree(Path(tmp))
-        _builder("build", "--source-dir", str(tree), "--output-filepath", str(platform))
+        run_builder("build", "--source-dir", tree, "--output-filepath", platform)
     for zip_path in (platform, full):
-        _builder("validate", str(zip_path))
+        run_builder("validate", zip_path)
     return platform, full
 
 

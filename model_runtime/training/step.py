@@ -26,10 +26,9 @@ from torch.nn import functional as F
 
 from ..config import ModelConfig
 from ..model_torch import PoseGenerator, build_discriminator
+from ..synthesis import WindowGeometry
 
 LOG_EPS = 1e-8
-# the weight of the new window's frames in synthesis' 4-frame cross-fade
-SEED_RAMP = (0.2, 0.4, 0.6, 0.8)
 
 
 @dataclass(frozen=True)
@@ -97,7 +96,9 @@ class S2AGTrainer:
         self.gen.train()
         pre_seq = b.pre_seq.clone()
         pre_seq[rows, :n_seed, :-1] = tail
-        ramp = torch.tensor(SEED_RAMP, device=tail.device).view(1, -1, 1)
+        # as synthesis cross-fades a window's seed frames: 0.2, 0.4, 0.6, 0.8 of the new window
+        new = WindowGeometry(self.cfg.n_poses, n_seed).blend[1]
+        ramp = torch.from_numpy(new).to(tail.device).view(1, -1, 1)
         target = b.target.clone()
         target[rows, :n_seed] = tail * (1 - ramp) + b.target[rows, :n_seed] * ramp
         return replace(b, pre_seq=pre_seq), target
