@@ -14,6 +14,11 @@ motion's momentum on into pauses. A self-seeded window gets as its seed the gene
 last 4 frames of the window 30 frames earlier (as synthesis would), and as the target of its
 seed frames a ramp from that seed to the captured motion: continue from where you are, then
 follow the speech.
+A third, off by default: `speed_match` * 500 * the mean absolute difference between the
+generated and the captured wrists' speeds. Regression averages over the gesture forms the
+speech does not decide, and opposite directions cancel into small, even motion that never
+rests; a speed is direction-free, so matching it asks for motion where the speech has
+strokes and stillness where it pauses, without saying which way the hand goes.
 Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
 """
 
@@ -26,6 +31,7 @@ from torch.nn import functional as F
 
 from ..config import ModelConfig
 from ..model_torch import PoseGenerator, build_discriminator
+from ..skeleton import N_BONES, TED_BONE_LENGTHS
 from ..synthesis import WindowGeometry
 
 LOG_EPS = 1e-8
@@ -38,6 +44,7 @@ class LossWeights:
     kld: float = 0.1
     diversity: float = 0.05
     seed_follow: float = 0.0   # extra weight of the seed frames' Huber (0: the reference)
+    speed_match: float = 0.0   # weight of the wrist-speed term (0: the reference)
 
 
 @dataclass
@@ -67,6 +74,23 @@ def diversity_term(out, out_other, z, z_other):
     pose = pose.sum(dim=(1, 2))
     z_dist = F.l1_loss(z.detach(), z_other.detach(), reduction="none").mean(dim=1)
     return torch.clamp(-(pose / (z_dist + 1e-5)), min=-1000).mean()
+
+
+# Each wrist's chain of bones from the spine (skeleton.BONES): a wrist's velocity is the sum
+# of its bones' direction changes times their lengths; the mean pose cancels in a difference.
+WRIST_CHAINS = ((0, 3, 4, 5), (0, 6, 7, 8))
+
+
+def wrist_speeds(pose: torch.Tensor) -> torch.Tensor:
+    """(B, T, 27) direction vectors (minus their mean) -> (B, T - 1, 2) wrist speeds per frame,
+    with the reference's bone lengths."""
+    step = (pose[:, 1:] - pose[:, :-1]).reshape(pose.shape[0], -1, N_BONES, 3)
+    lengths = torch.as_tensor(TED_BONE_LENGTHS, dtype=pose.dtype, device=pose.device)
+    speeds = []
+    for chain in WRIST_CHAINS:
+        v = (step[:, :, list(chain)] * lengths[list(chain)].view(1, 1, -1, 1)).sum(dim=2)
+        speeds.append(torch.sqrt((v * v).sum(dim=-1) + 1e-10))
+    return torch.stack(speeds, dim=-1)
 
 
 def kld(mu, log_var):
@@ -132,7 +156,9 @@ class S2AGTrainer:
         out_other, z_other, _, _ = self.gen(b.pre_seq, b.words, b.audio, other)
         div = diversity_term(out, out_other, z, z_other)
         k = kld(mu, log_var)
-        loss = (self.w.regression * (regression + self.w.seed_follow * seed_term)
+        speed_term = F.l1_loss(wrist_speeds(out), wrist_speeds(reg_target))
+        loss = (self.w.regression * (regression + self.w.seed_follow * seed_term
+                                     + self.w.speed_match * speed_term)
                 + self.w.kld * k + self.w.diversity * div)
         if use_gan:
             gen_gan = -torch.mean(torch.log(self.disc(out) + LOG_EPS))
@@ -142,6 +168,7 @@ class S2AGTrainer:
         loss.backward()
         self.opt_g.step()
         self.steps += 1
-        losses.update(huber=regression.item(), seed_huber=seed_term.item(), kld=k.item(), diversity=div.item(),
+        losses.update(huber=regression.item(), seed_huber=seed_term.item(),
+                      speed=speed_term.item(), kld=k.item(), diversity=div.item(),
                       total=loss.item())
         return losses

@@ -46,11 +46,12 @@ from ..weights import ModelBundle, read_safetensors, save_bundle, write_safetens
 
 CHECKPOINT_FORMAT = "s2ag-train-checkpoint"
 CHECKPOINT_VERSION = 1
-LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity", "seed_huber")
+LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity", "seed_huber", "speed")
 LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
-                   "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed")
+                   "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed",
+                   "speed_match")
 
 
 # --------------------------------------------------------------------------- data
@@ -302,6 +303,10 @@ def parse_args(argv=None):
                     help="fraction of the windows seeded, as at synthesis, with the "
                          "generator's own end of the window 2 s earlier (0: captured seeds "
                          "only, the reference)")
+    ap.add_argument("--speed-match", type=float, default=0.0,
+                    help="weight of a term matching the wrists' speed to the captured "
+                         "motion's, direction-free (0: the reference's losses); asks for "
+                         "strokes where the speech has them and rest in its pauses")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
     ap.add_argument("--snapshot-steps", type=int, default=0,
@@ -420,7 +425,8 @@ def run(args) -> dict:
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
     trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps,
-                          weights=LossWeights(seed_follow=args.seed_follow))
+                          weights=LossWeights(seed_follow=args.seed_follow,
+                                              speed_match=args.speed_match))
     if matrix is not None:
         with torch.no_grad():
             trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))
