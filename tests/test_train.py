@@ -99,11 +99,39 @@ def test_seed_follow_weighs_the_seed_frames(corpus_dir, tmp_path):
              "--seed-follow", "4", batch=16)
 
 
+def test_wrist_speeds_are_the_joints_speeds():
+    """The speed term's wrist speeds equal those of the joints forward kinematics gives."""
+    torch = pytest.importorskip("torch")
+    from model_runtime.skeleton import dir_vec_to_pose
+    from model_runtime.training.step import wrist_speeds
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(2, 6, 9, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    mean = d.mean(axis=(0, 1))
+    got = wrist_speeds(torch.from_numpy((d - mean).reshape(2, 6, 27))).numpy()
+    joints = dir_vec_to_pose(d.reshape(2, 6, 27).astype(np.float32))
+    want = np.linalg.norm(np.diff(joints[..., (6, 9), :], axis=1), axis=-1)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_speed_match_is_in_the_loss_and_falls(corpus_dir, tmp_path):
+    plain, matched = tmp_path / "plain", tmp_path / "matched"
+    _run(corpus_dir, plain, 12, batch=16)
+    _run(corpus_dir, matched, 12, "--speed-match", "4", batch=16)
+    a, b = _losses(plain), _losses(matched)
+    assert a[0]["speed"] == pytest.approx(b[0]["speed"], rel=1e-6)
+    assert b[0]["total"] > a[0]["total"]
+    assert np.mean([r["speed"] for r in b[-4:]]) < np.mean([r["speed"] for r in a[-4:]])
+    with pytest.raises(train.S2AGInputError, match="speed_match"):
+        _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
+             "--speed-match", "4", batch=16)
+
+
 def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
     _run(corpus_dir, tmp_path, 1)
     log = tmp_path / "train_log.csv"
     rows = list(csv.reader(open(log)))
-    old = [r[:-1] for r in rows]                   # as written before seed_huber was logged
+    old = [r[:-2] for r in rows]          # as written before seed_huber and speed were logged
     with open(log, "w", newline="") as f:
         csv.writer(f).writerows(old)
     _run(corpus_dir, tmp_path, 2, "--resume", str(tmp_path / "checkpoint.safetensors"))
