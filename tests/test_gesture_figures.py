@@ -86,6 +86,33 @@ def _speech(seconds, seed):
     return gf.Speech(f"s{seed}", wav, words)
 
 
+class _Preparing(_Scripted):
+    """Loudness-driven like _Scripted, but it also lifts its forearms over the 0.5 s before
+    the speech resumes after a pause, as a speaker prepares the next gesture."""
+
+    def __call__(self, wav, words, style, seed, k):
+        n = int(np.ceil(len(wav) / gf.SR * gf.FPS))
+        loud = np.array([f.mean() if f.size else 0.0
+                         for f in np.array_split(np.abs(wav), n)])
+        ahead = int(gf.PAUSE_PREPARE_S * gf.FPS)
+        soon = np.array([loud[i + 1:i + 1 + ahead].max(initial=0.0) for i in range(n)])
+        sawtooth = np.linspace(0, 1, n) * 40 % 1            # moving, not just raised
+        lift = np.where((loud == 0) & (soon > 0), sawtooth, 0.0)
+        d = super().__call__(wav, words, style, 0, k).reshape(k, n, 9, 3)
+        d[..., [5, 8], 1] -= lift[None, :, None]
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        return d.reshape(k, n, 27).astype(np.float32)
+
+
+def test_the_settled_pause_figure_leaves_out_the_next_preparation():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    plain = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real_jerk=1.0)
+    preparing = gf.figures(_Preparing(), speeches, LENGTHS, takes=2, real_jerk=1.0)
+    assert preparing["pause_over_speaking"] > plain["pause_over_speaking"] + 0.1
+    assert preparing["settled_over_speaking"] == pytest.approx(
+        plain["settled_over_speaking"], abs=0.05)
+
+
 def test_figures_of_a_generator_that_follows_the_speech():
     speeches = [_speech(6, 1), _speech(5, 2)]
     fig = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real_jerk=1.0)

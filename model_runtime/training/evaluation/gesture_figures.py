@@ -17,6 +17,8 @@ z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
 - rest in pauses: two utterances with 1.5 s of digital silence between them; mean wrist
   speed from 0.4 s after the first one's last word to the end of the silence, over the mean
   wrist speed while speaking (first word to last word of either utterance, pause left out).
+  For diagnosis, not a target: the same without the pause's last 0.5 s, where a speaker
+  (and the corpus' gesture units) already prepare the next utterance's first gesture.
 - onset correlation: Pearson correlation of the mean wrist speed per frame with the onset
   strength of the speech (librosa's recipe, `speech_onsets.onset_envelope`, averaged over
   each 1/15 s frame); baseline: the same motion against another clip's onset strength.
@@ -65,6 +67,7 @@ SHOULDERS = (4, 7)
 NECK, HEAD_TOP = 1, 3
 PAUSE_S = 1.5
 PAUSE_SETTLE_S = 0.4
+PAUSE_PREPARE_S = 0.5   # the pause's end, left out of the settled figure
 STRIDE_FRAMES = timing.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
@@ -283,7 +286,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
     acc: dict = {k: [] for k in ("seed", "reversed", "other_speech", "other_text",
                                  "onset_r", "onset_r_other", "beat", "beat_random",
                                  "beat_every_onset", "beat_random_every_onset",
-                                 "pause_speed", "speaking_speed", "stride_ac", "jerk",
+                                 "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
                                  "join_jerk", "other_jerk")}
     space, take_means = [], {}
     for si in styles:
@@ -336,6 +339,8 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             speaking = (((t >= min(x.start for x in s.words)) & (t <= last))
                         | ((t >= first2) & (t <= last2)))
             acc["pause_speed"].append(float(p[:, in_pause].mean()))
+            settled = in_pause & (t < s.seconds + PAUSE_S - PAUSE_PREPARE_S)
+            acc["settled_speed"].append(float(p[:, settled].mean()))
             acc["speaking_speed"].append(float(p[:, speaking].mean()))
         c = joints_of(gen(cont_wav, cont_words, si, 0, takes), bone_lengths)
         height = -c[..., list(WRISTS), 1].mean(-1)
@@ -356,6 +361,7 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -
         "other_text_over_seed": mean("other_text") / seed if seed > 0 else float("inf"),
         "reversed_wrist_cm": 100 * mean("reversed"),
         "pause_over_speaking": mean("pause_speed") / mean("speaking_speed"),
+        "settled_over_speaking": mean("settled_speed") / mean("speaking_speed"),
         "onset_correlation": mean("onset_r"),
         "onset_correlation_other_speech": mean("onset_r_other"),
         "beat_consistency": mean("beat"),
@@ -414,6 +420,8 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("other_speech_over_seed", "other speech / seed", "{:.2f}"),
         ("other_text_over_seed", "other transcript / seed", "{:.2f}"),
         ("pause_over_speaking", "wrist speed in a pause / speaking", "{:.2f}"),
+        ("settled_over_speaking", "  the same, without its last 0.5 s (preparation)",
+         "{:.2f}"),
         ("onset_correlation", "onset correlation", "{:.3f}"),
         ("onset_correlation_other_speech", "  against another clip's onsets", "{:.3f}"),
         ("beat_consistency", "beat consistency", "{:.3f}"),
