@@ -201,6 +201,9 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     ff = render.ffmpeg
     ff.format, ff.codec, ff.audio_codec = 'MPEG4', 'H264', 'AAC'
     ff.constant_rate_factor = 'MEDIUM'
+    # x264's fastest preset: the same quality target in a somewhat larger file, and
+    # 50 -> 58 frames a second at 480x270 here (medians of 3, interleaved)
+    ff.ffmpeg_preset = 'REALTIME'
     ff.audio_channels = 'MONO'
     ff.audio_mixrate = 48000
     scene.frame_start, scene.frame_end = int(first), int(last)
