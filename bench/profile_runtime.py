@@ -40,8 +40,8 @@ CALLS_PER_STEP = 10   # GRU._run's loop: 1 product (3 where split per gate) + 9 
 
 
 class StageClock:
-    """Wraps each stage's method with an inclusive timer; `parents` says which stage's time
-    includes which (the GRU's call includes its recurrence)."""
+    """Wraps each stage's method with an inclusive timer while in use, and restores them.
+    The times are inclusive: the GRU's call contains its recurrence (`main` subtracts it)."""
 
     def __init__(self):
         self.seconds = defaultdict(float)

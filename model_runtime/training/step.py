@@ -31,7 +31,7 @@ from torch.nn import functional as F
 
 from ..config import ModelConfig
 from ..model_torch import PoseGenerator, build_discriminator
-from ..skeleton import N_BONES, TED_BONE_LENGTHS
+from ..skeleton import BONES, LEFT_ARM, N_BONES, RIGHT_ARM, TED_BONE_LENGTHS
 from ..synthesis import WindowGeometry
 
 LOG_EPS = 1e-8
@@ -76,9 +76,19 @@ def diversity_term(out, out_other, z, z_other):
     return torch.clamp(-(pose / (z_dist + 1e-5)), min=-1000).mean()
 
 
-# Each wrist's chain of bones from the spine (skeleton.BONES): a wrist's velocity is the sum
-# of its bones' direction changes times their lengths; the mean pose cancels in a difference.
-WRIST_CHAINS = ((0, 3, 4, 5), (0, 6, 7, 8))
+def _chain_to(joint: int) -> tuple[int, ...]:
+    """The bones (indices into skeleton.BONES) from the spine joint out to `joint`."""
+    chain = []
+    while joint != 0:
+        bone = next(i for i, (_, child) in enumerate(BONES) if child == joint)
+        chain.insert(0, bone)
+        joint = BONES[bone][0]
+    return tuple(chain)
+
+
+# A wrist's velocity is the sum of its chain's direction changes times their lengths; the
+# mean pose cancels in a difference.
+WRIST_CHAINS = (_chain_to(LEFT_ARM[-1]), _chain_to(RIGHT_ARM[-1]))
 
 
 def wrist_speeds(pose: torch.Tensor) -> torch.Tensor:
