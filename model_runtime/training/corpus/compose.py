@@ -39,7 +39,9 @@ from . import gesture_space, prosody
 from .bandai import MotionClip
 
 MERGE_GAP = 4        # frames of silence (0.27 s) that do not end a phrase
-PREP, RETRACT = 4, 6  # frames of preparation before and retraction after a phrase
+# frames of preparation before and retraction after a phrase; 2 frames of preparation
+# (0.13 s, not 4) keep most of it out of the pause before the phrase, so the hands rest
+PREP, RETRACT = 2, 6
 MIN_REST = 4         # units closer than this are one unit
 MAX_UNIT, MIN_UNIT = 40, 16  # longer units are split into parts of at least MIN_UNIT frames
 PAUSE_RATE = 0.12    # captured-motion rate in silent frames inside a unit (a hold)
