@@ -106,6 +106,9 @@ def test_anchors_put_peaks_on_strokes_with_speeds_in_bounds():
     # inside a silent stretch the source barely advances: a hold
     inside = np.diff(at)[41:49]
     assert inside.max() < 0.5 * np.diff(at)[:40].mean()
+    # the pacing is on time: the step into frame t follows rate[t] (a one-frame lag halves
+    # the coupling of wrist speed to the syllable-rate onsets)
+    assert np.diff(at)[38] > 2 * np.diff(at)[39] and np.diff(at)[48] < 0.5 * np.diff(at)[49]
 
 
 def test_gesture_space_keeps_arms_whole_and_in_front(data_dir):

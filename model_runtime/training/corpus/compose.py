@@ -46,8 +46,12 @@ MIN_REST = 4         # units closer than this are one unit
 MAX_UNIT, MIN_UNIT = 40, 16  # longer units are split into parts of at least MIN_UNIT frames
 PAUSE_RATE = 0.12    # captured-motion rate in silent frames inside a unit (a hold)
 # ... and in speech: faster where the onset strength (spectral flux) is high, so the hands
-# move most on the syllables the speech stresses and slow down between them
-ONSET_RATE = (0.1, 2.5)
+# move most on the syllables the speech stresses and slow down between them; squared, as
+# the anchors fix each stretch's mean rate and only the contrast within it is left to time
+# (the rules' wrist speed against the onset strength of the shared speech: 0.24 linear,
+# 0.33 squared)
+ONSET_RATE = (0.1, 2.5)   # rate = (a + b * onset) ** ONSET_CONTRAST
+ONSET_CONTRAST = 2.0
 MIN_SPEED, MAX_SPEED = 0.5, 1.7
 JOIN = 3             # cross-fade frames at a unit's ends and between clips
 IDLE_SPEED = 0.12    # m/s: slower wrists than this at a clip's ends are idle, trimmed
@@ -226,11 +230,13 @@ def anchors(peaks: np.ndarray, strokes: np.ndarray, n_out: int, n_src: int,
 
 def warp(chain: list, rate: np.ndarray) -> np.ndarray:
     """Source frame for each output frame: anchors met exactly, the source advancing in
-    proportion to `rate` (per output step) between them."""
+    proportion to `rate` between them; the step into frame t follows rate[t], so the wrist
+    speed (a backward difference, as every figure measures it) peaks on the frame whose
+    onset drives it, not one frame (67 ms) later."""
     n_out = chain[-1][0] + 1
     at = np.zeros(n_out)
     for (t0, s0), (t1, s1) in zip(chain[:-1], chain[1:]):
-        c = np.concatenate([[0.0], np.cumsum(rate[t0:t1])])
+        c = np.concatenate([[0.0], np.cumsum(rate[t0 + 1:t1 + 1])])
         at[t0:t1 + 1] = s0 + (s1 - s0) * c / max(c[-1], 1e-9)
     return at
 
@@ -307,7 +313,8 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
         src = _held_part(whole, not joined_before, not joined_after)
         strokes = prosody.strokes(prosody.wrist_speed(src))
         peaks = np.asarray([p - a for p in speech.peaks if a <= p < b])
-        rate = np.where(voiced[a:b], ONSET_RATE[0] + ONSET_RATE[1] * flux[a:b], PAUSE_RATE)
+        rate = np.where(voiced[a:b], (ONSET_RATE[0] + ONSET_RATE[1] * flux[a:b]) ** ONSET_CONTRAST,
+                        PAUSE_RATE)
         if not joined_before:
             rate[:PREP] = 1.0       # preparation and retraction move
         if not joined_after:
