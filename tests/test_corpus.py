@@ -9,7 +9,7 @@ import pytest
 
 from model_runtime import mfcc
 from model_runtime.training.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
-                                  speech_sources, tts)
+                                           recording, speech_sources, tts)
 from model_runtime.training.corpus.store import Corpus
 from model_runtime.timing import WINDOW_SAMPLES
 from model_runtime.errors import S2AGInputError
@@ -204,6 +204,39 @@ def test_pauses_are_lengthened_at_the_speech_own_silences(two_sentences):
     assert np.abs(out[n_before:n_before + 16000]).max() < 1e-3
 
 
+def test_noise_floor_sits_at_its_level_under_the_speech(two_sentences):
+    wav, words, silence_start, silence_end = two_sentences
+    speech = recording.speech_power(wav)
+    gap = slice(int(silence_start * 16000) + 1600, int(silence_end * 16000) - 1600)
+    assert np.abs(wav[gap]).max() == 0.0           # espeak-ng: digital silence
+    for colour in recording.COLOURS:
+        out = recording.with_floor(wav, 20.0, colour, np.random.default_rng(0))
+        floor_db = 10 * np.log10(speech / np.mean(out[gap] ** 2))
+        assert floor_db == pytest.approx(20.0, abs=1.5), colour
+        assert out.dtype == np.float32 and np.abs(out).max() <= 1.0
+    # the colours differ where they should: low (20-200 Hz) over high (4-8 kHz) power
+    # grows white < pink < brown, and nothing is left below 20 Hz
+    rng = np.random.default_rng(1)
+    tilt = {}
+    for c, e in recording.COLOURS.items():
+        power = np.abs(np.fft.rfft(recording.coloured_noise(16000, e, rng))) ** 2  # 1 Hz bins
+        assert power[:20].max() < 1e-12
+        tilt[c] = power[20:200].mean() / power[4000:].mean()
+    assert tilt["white"] < tilt["pink"] < tilt["brown"]
+
+
+def test_half_the_training_speech_is_recorded_over_a_floor():
+    rng = np.random.default_rng(0)
+    wav = np.sin(np.arange(16000) / 5.0).astype(np.float32) * 0.3
+    done = [recording.as_recorded(wav, rng) for _ in range(400)]
+    clean = [out for out, what in done if what == "clean"]
+    assert 0.4 < len(clean) / len(done) < 0.6
+    assert all(out is wav for out in clean)          # untouched, not copied
+    noisy = [(out, what) for out, what in done if what != "clean"]
+    assert all("dB under the speech" in what for _, what in noisy)
+    assert all(not np.array_equal(out, wav) for out, _ in noisy)
+
+
 # --------------------------------------------------------------------------- the builder
 
 
@@ -259,6 +292,12 @@ def test_builder_reports_and_skips_bad_inputs(tiny_corpus):
     assert bad_bvh in skipped and "LowerArm_L" in skipped[bad_bvh]
     assert len(skipped) == 3  # and nothing else was lost
     assert tiny_corpus.manifest["stats"]["windows"] > 50
+
+
+def test_only_the_training_speech_gets_a_noise_floor(tiny_corpus):
+    recs = tiny_corpus.utterances()
+    floored = {r["split"] for r in recs if "dB under the speech" in r["source"]}
+    assert floored and floored <= set(build.TRAINING_SPLITS)
 
 
 def test_corpus_windows_are_ready_for_training(tiny_corpus):

@@ -127,6 +127,11 @@ def test_figures_of_a_generator_that_follows_the_speech():
                                           - {"style_pairs_separated", "join_jerk_ratio"})
     assert fig["beat_margin"] == fig["beat_consistency"] - fig["beat_consistency_random_onsets"]
     assert "reversed speech / seed" in gf.markdown({"scripted": fig})
+    # under a microphone's floor the pause is no longer silent, and a generator that
+    # follows the loudness moves with the floor
+    assert fig["pause_over_speaking_floor"] > fig["pause_over_speaking"]
+    assert fig["onset_correlation_floor"] > fig["onset_correlation_other_speech"]
+    assert "under a 30 dB noise floor" in gf.markdown({"scripted": fig})
 
 
 # Set from the shipped weights' own figures on this subset with a margin: they score 1.77

@@ -12,7 +12,10 @@ Method (the model card repeats it):
   fits the sentence (excited, calm, sad, ...). Word timings come from espeak's own word
   events (`tts`), the LibriVox forced alignments, or the energy aligner for LJSpeech.
   Some pauses between words are lengthened by 0.6-2.2 s of silence (`pauses`), so that
-  the corpus holds the long pauses of conversation.
+  the corpus holds the long pauses of conversation. Half of the train / val utterances then
+  get a microphone's noise floor (`recording`: white, pink or brown noise 15-45 dB under the
+  speech), so that silence in a real recording reads as silence; the motion is composed
+  from the clean speech.
 - Motion. The Bandai Namco clips in the TED 10-joint frame, without walking and bows, plus
   any extra BVH files (`--bvh-dir`), placed on each utterance's timeline by `compose`: one
   captured gesture unit per phrase (preparation before its first word, retraction after its
@@ -53,11 +56,12 @@ from ...skeleton import convention, spine_lean_ok
 from ...text import Vocab, tokenize, words_to_frames
 from ...timing import FPS, N_POSES, WINDOW_SAMPLES
 from ...timing import SAMPLE_RATE as SR
-from . import bandai, compose, pauses, prosody, speech_sources, store, texts, tts
+from . import bandai, compose, pauses, prosody, recording, speech_sources, store, texts, tts
 
 DEFAULT_DATA = Path(__file__).resolve().parents[4] / "shared" / "data"   # beside the repo
 DEFAULT_MINUTES = 600.0  # planned; espeak runs faster than planned: 420 gave 309 min
 SPLITS = ("train", "val", "val_voice", "test_actor", "test_both")
+TRAINING_SPLITS = ("train", "val")
 # split -> (held-out voices?, held-out actor?)
 CELLS = {"train": (False, False), "val": (False, False), "val_voice": (True, False),
          "test_actor": (False, True), "test_both": (True, True)}
@@ -163,6 +167,9 @@ def analyse(job: dict) -> dict:
         if prosody.n_frames(len(wav)) < N_POSES + 1:
             raise S2AGInputError(f"{source}: shorter than one 34-frame window")
         pro = prosody.speech_prosody(wav, words)
+        if job["split"] in TRAINING_SPLITS:   # the held-out splits stay as spoken
+            wav, floor = recording.as_recorded(wav, np.random.default_rng([*job["seed"], 3]))
+            source = f"{source}, {floor}"
     except S2AGInputError as exc:
         where = job["clip"].path.name if job["kind"] == "real" else f"tts {job['text'][:40]!r}"
         return {"error": str(exc), "source": where}

@@ -19,6 +19,9 @@ z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
   wrist speed while speaking (first word to last word of either utterance, pause left out).
   For diagnosis, not a target: the same without the pause's last 0.5 s, where a speaker
   (and the corpus' gesture units) already prepare the next utterance's first gesture.
+  Also for diagnosis: the same two utterances with a pink noise floor 30 dB under the
+  speech, as a microphone in a quiet room records them (the pause is then not digital
+  silence), and the onset correlation of that take's first utterance.
 - onset correlation: Pearson correlation of the mean wrist speed per frame with the onset
   strength of the speech (librosa's recipe, `speech_onsets.onset_envelope`, averaged over
   each 1/15 s frame); baseline: the same motion against another clip's onset strength.
@@ -58,6 +61,7 @@ import numpy as np
 from ... import synthesis, timing
 from ...errors import S2AGInputError
 from ...text import TimedWord
+from ..corpus import recording
 from . import metrics, speech_onsets
 
 FPS = timing.FPS
@@ -68,6 +72,7 @@ NECK, HEAD_TOP = 1, 3
 PAUSE_S = 1.5
 PAUSE_SETTLE_S = 0.4
 PAUSE_PREPARE_S = 0.5   # the pause's end, left out of the settled figure
+NOISE_FLOOR_DB = 30.0   # pink noise this far under the speech: a quiet room's microphone
 STRIDE_FRAMES = timing.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
@@ -287,7 +292,8 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                                  "onset_r", "onset_r_other", "beat", "beat_random",
                                  "beat_every_onset", "beat_random_every_onset",
                                  "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
-                                 "join_jerk", "other_jerk")}
+                                 "join_jerk", "other_jerk", "pause_speed_floor",
+                                 "speaking_speed_floor", "onset_r_floor")}
     space, take_means = [], {}
     for si in styles:
         t0 = time.time()
@@ -331,6 +337,12 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             # a pause between this clip and the next
             wav, words = joined(s, other, PAUSE_S)
             p = wrist_speed(joints_of(gen(wav, words, si, 0, takes), bone_lengths))
+            # the same as a microphone in a room records it (for diagnosis, not a target)
+            floored = recording.with_floor(wav, NOISE_FLOOR_DB, "pink",
+                                           np.random.default_rng([si, i]))
+            pn = wrist_speed(joints_of(gen(floored, words, si, 0, takes), bone_lengths))
+            m = min(pn.shape[-1], len(onset[i]))
+            acc["onset_r_floor"] += [pearson(pn[k, :m], onset[i][:m]) for k in range(takes)]
             last = max(x.end for x in s.words)
             first2 = s.seconds + PAUSE_S + min(x.start for x in other.words)
             last2 = s.seconds + PAUSE_S + max(x.end for x in other.words)
@@ -342,6 +354,8 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             settled = in_pause & (t < s.seconds + PAUSE_S - PAUSE_PREPARE_S)
             acc["settled_speed"].append(float(p[:, settled].mean()))
             acc["speaking_speed"].append(float(p[:, speaking].mean()))
+            acc["pause_speed_floor"].append(float(pn[:, in_pause].mean()))
+            acc["speaking_speed_floor"].append(float(pn[:, speaking].mean()))
         c = joints_of(gen(cont_wav, cont_words, si, 0, takes), bone_lengths)
         height = -c[..., list(WRISTS), 1].mean(-1)
         for k in range(takes):
@@ -362,7 +376,10 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -
         "reversed_wrist_cm": 100 * mean("reversed"),
         "pause_over_speaking": mean("pause_speed") / mean("speaking_speed"),
         "settled_over_speaking": mean("settled_speed") / mean("speaking_speed"),
+        "pause_over_speaking_floor": (mean("pause_speed_floor") / mean("speaking_speed_floor")
+                                      if acc["pause_speed_floor"] else float("nan")),
         "onset_correlation": mean("onset_r"),
+        "onset_correlation_floor": mean("onset_r_floor"),
         "onset_correlation_other_speech": mean("onset_r_other"),
         "beat_consistency": mean("beat"),
         "beat_consistency_random_onsets": mean("beat_random"),
@@ -422,8 +439,11 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("pause_over_speaking", "wrist speed in a pause / speaking", "{:.2f}"),
         ("settled_over_speaking", "  the same, without its last 0.5 s (preparation)",
          "{:.2f}"),
+        ("pause_over_speaking_floor", f"  the same, under a {NOISE_FLOOR_DB:g} dB noise floor",
+         "{:.2f}"),
         ("onset_correlation", "onset correlation", "{:.3f}"),
         ("onset_correlation_other_speech", "  against another clip's onsets", "{:.3f}"),
+        ("onset_correlation_floor", f"  under a {NOISE_FLOOR_DB:g} dB noise floor", "{:.3f}"),
         ("beat_consistency", "beat consistency", "{:.3f}"),
         ("beat_consistency_random_onsets", "  with random onsets", "{:.3f}"),
         ("beat_margin", "  margin over random onsets", "{:+.3f}"),
