@@ -341,8 +341,9 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             floored = recording.with_floor(wav, NOISE_FLOOR_DB, "pink",
                                            np.random.default_rng([si, i]))
             pn = wrist_speed(joints_of(gen(floored, words, si, 0, takes), bone_lengths))
-            m = min(pn.shape[-1], len(onset[i]))
-            acc["onset_r_floor"] += [pearson(pn[k, :m], onset[i][:m]) for k in range(takes)]
+            first = min(pn.shape[-1], len(onset[i]))     # the first utterance's frames
+            acc["onset_r_floor"] += [pearson(pn[k, :first], onset[i][:first])
+                                     for k in range(takes)]
             last = max(x.end for x in s.words)
             first2 = s.seconds + PAUSE_S + min(x.start for x in other.words)
             last2 = s.seconds + PAUSE_S + max(x.end for x in other.words)
@@ -376,8 +377,7 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -
         "reversed_wrist_cm": 100 * mean("reversed"),
         "pause_over_speaking": mean("pause_speed") / mean("speaking_speed"),
         "settled_over_speaking": mean("settled_speed") / mean("speaking_speed"),
-        "pause_over_speaking_floor": (mean("pause_speed_floor") / mean("speaking_speed_floor")
-                                      if acc["pause_speed_floor"] else float("nan")),
+        "pause_over_speaking_floor": mean("pause_speed_floor") / mean("speaking_speed_floor"),
         "onset_correlation": mean("onset_r"),
         "onset_correlation_floor": mean("onset_r_floor"),
         "onset_correlation_other_speech": mean("onset_r_other"),
