@@ -5,7 +5,7 @@ espeak-ng is digitally silent between words, and so are the pauses that `pauses`
 a network trained on that alone learns "no energy: rest" and keeps moving through the pauses
 of a real recording, whose room and microphone leave a floor under the speech (measured on
 the release of 2026-12-20: pause / speaking 0.25 clean, 0.35 with noise 30 dB under the speech,
-0.61 at 20 dB). A share of the training utterances gets a stationary noise floor (white, pink
+0.61 at 20 dB; white noise). A share of the training utterances gets a stationary noise floor (white, pink
 or brown, as fans, hiss and rumble are) at a random level under the speech. The motion is
 composed from the clean speech's prosody, so the network hears the floor and learns to ignore it.
 """
@@ -19,8 +19,8 @@ from ...timing import SAMPLE_RATE as SR
 SHARE = 0.5                    # of the training utterances that get a floor
 SNR_DB = (15.0, 45.0)          # speech power over floor power, drawn uniformly
 COLOURS = {"white": 0.0, "pink": 1.0, "brown": 2.0}   # power falls as 1 / f^exponent
-LOWEST_HZ = 20.0
-ACTIVE_DB = 30.0               # samples within this of the peak count as speech for the power
+LOWEST_HZ = 20.0               # no floor below: a microphone records no DC or drift
+ACTIVE_DB = 30.0               # 20 ms frames within this of the loudest count as speech
 
 
 def speech_power(wav: np.ndarray) -> float:
