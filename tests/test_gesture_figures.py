@@ -106,8 +106,8 @@ class _Preparing(_Scripted):
 
 def test_the_settled_pause_figure_leaves_out_the_next_preparation():
     speeches = [_speech(6, 1), _speech(5, 2)]
-    plain = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real_jerk=1.0)
-    preparing = gf.figures(_Preparing(), speeches, LENGTHS, takes=2, real_jerk=1.0)
+    plain = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real={"jerk": 1.0, "speed": 1.0})
+    preparing = gf.figures(_Preparing(), speeches, LENGTHS, takes=2, real={"jerk": 1.0, "speed": 1.0})
     assert preparing["pause_over_speaking"] > plain["pause_over_speaking"] + 0.1
     assert preparing["settled_over_speaking"] == pytest.approx(
         plain["settled_over_speaking"], abs=0.05)
@@ -115,7 +115,7 @@ def test_the_settled_pause_figure_leaves_out_the_next_preparation():
 
 def test_figures_of_a_generator_that_follows_the_speech():
     speeches = [_speech(6, 1), _speech(5, 2)]
-    fig = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real_jerk=1.0)
+    fig = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real={"jerk": 1.0, "speed": 1.0})
     assert fig["reversed_over_seed"] > 5 and fig["other_speech_over_seed"] > 5
     assert fig["other_text_over_seed"] < 0.5          # it does not read the words
     assert fig["pause_over_speaking"] < 0.4           # digital silence: little motion
@@ -132,6 +132,22 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert fig["pause_over_speaking_floor"] > fig["pause_over_speaking"]
     assert fig["onset_correlation_floor"] > fig["onset_correlation_other_speech"]
     assert "under a 30 dB noise floor" in gf.markdown({"scripted": fig})
+
+
+def test_the_expressiveness_control_is_scored_apart_and_scales_the_motion():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    real = {"jerk": 1.0, "speed": 1.0}
+    plain = gf.figures(_Scripted(), speeches, LENGTHS, takes=2, real=real)
+    bigger = gf.figures(gf.ShapedGenerator(_Scripted(), TED_MEAN_DIR_VEC, 2.0), speeches,
+                        LENGTHS, takes=2, real=real)
+    smaller = gf.figures(gf.ShapedGenerator(_Scripted(), TED_MEAN_DIR_VEC, 0.5), speeches,
+                         LENGTHS, takes=2, real=real)
+    # not in proportion: the directions are renormalised after the scaling
+    assert bigger["wrist_speed_m_s"] > 1.2 * plain["wrist_speed_m_s"]
+    assert bigger["speed_ratio"] == pytest.approx(bigger["wrist_speed_m_s"])
+    assert smaller["wrist_speed_m_s"] < 0.8 * plain["wrist_speed_m_s"]
+    args = gf.parse_args(["--out", "x", "--expressiveness", "2", "--expressiveness", "1.5"])
+    assert args.expressiveness == [2.0, 1.5]
 
 
 # Set from the shipped weights' own figures on this subset with a margin: they score 1.77

@@ -2,13 +2,15 @@
 """Does the motion follow the speech? The gesture figures of ../shared/docs/GESTURE_NOTES.md.
 
     python -m model_runtime.training.evaluation.gesture_figures --model W.safetensors [--rules]
-        [--corpus DIR] [--takes 8] [--styles all] --out DIR
+        [--corpus DIR] [--takes 8] [--styles all] [--expressiveness 2] --out DIR
 
 Every figure runs a generator the way the add-on does (`generate.generate` for a network,
 whole speech, K takes in one pass) over every style, on the shared speech clips and, with
 --corpus, on held-out voices (the corpus' val_voice utterances). Joints come from the
 directions with the model's training bone lengths (metres, TED frame: x right, y DOWN,
-z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
+z forward, joint 0 the spine at the origin; wrists are joints 6 and 9). With
+--expressiveness E each model is also scored through the panel's Expressiveness control at
+E, in its own columns: a user control, not the model's result.
 
 - speech dependence: mean wrist distance between the output for a speech and for (a) the
   same speech reversed in time, (b) another clip's speech cut or looped to the same length,
@@ -36,6 +38,8 @@ z forward, joint 0 the spine at the origin; wrists are joints 6 and 9).
 - gesture space: frames with a wrist above the head top; with a wrist above its own
   shoulder; with at least one wrist between neck height and 0.20 m below the spine joint and
   within 0.45 m of the midline.
+- wrist speed: the mean wrist speed over all frames, and over the training motion's (for
+  diagnosis: how big the motion is).
 - jerk: mean magnitude of the wrists' third difference times fps^3, over the same figure
   for the real motion the model learned from (the corpus' training motion); `join_jerk` is
   the same figure on the frames where two synthesis windows meet over all other frames.
@@ -176,6 +180,23 @@ class NetworkGenerator:
         return motion.trimmed()
 
 
+class ShapedGenerator:
+    """A generator's motion through the panel's Expressiveness control (the offsets from the
+    mean pose scaled, `take_keys.shaped_directions`): a user control, scored in its own
+    rows and never as the model's result."""
+
+    def __init__(self, gen, mean_dir_vec, expressiveness: float):
+        self.gen, self.mean_dir_vec, self.expressiveness = gen, mean_dir_vec, expressiveness
+        self.styles, self.windows = gen.styles, gen.windows
+
+    def __call__(self, wav, words, style: int, seed: int, k: int) -> np.ndarray:
+        from ...take_keys import shaped_directions
+
+        d = self.gen(wav, words, style, seed, k)
+        return shaped_directions(d, self.mean_dir_vec, self.expressiveness).reshape(
+            d.shape).astype(np.float32)
+
+
 class RuleGenerator:
     """The rule-based baseline: the corpus' own gesture units placed on the speech by
     `corpus.compose`, no network (each take its own random draw of units)."""
@@ -258,14 +279,15 @@ def gesture_space(j: np.ndarray) -> dict:
             "in_gesture_space": float(inside.mean())}
 
 
-def real_motion_jerk(corpus, bone_lengths, split: str = "train", limit: int = 400) -> float:
-    """The jerk figure of the corpus' own motion (what the model learned from)."""
+def real_motion(corpus, bone_lengths, split: str = "train", limit: int = 400) -> dict:
+    """The jerk and wrist-speed figures of the corpus' own motion (what the model learned
+    from)."""
     recs = [r for r in corpus.utterances() if r["split"] == split][:limit]
     if not recs:
         raise S2AGInputError(f"the corpus has no {split} utterances for the jerk reference")
-    vals = [jerk(joints_of(corpus.utterance(r["id"])["dir_vec"], bone_lengths))
-            for r in recs]
-    return float(np.concatenate(vals).mean())
+    joints = [joints_of(corpus.utterance(r["id"])["dir_vec"], bone_lengths) for r in recs]
+    return {"jerk": float(np.concatenate([jerk(j) for j in joints]).mean()),
+            "speed": float(np.concatenate([wrist_speed(j) for j in joints]).mean())}
 
 
 def _join_frames(n: int) -> np.ndarray:
@@ -277,9 +299,10 @@ def _join_frames(n: int) -> np.ndarray:
 
 
 def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
-            styles: list[int] | None = None, real_jerk: float | None = None,
+            styles: list[int] | None = None, real: dict | None = None,
             log=lambda msg: None) -> dict:
-    """All figures of one generator over `styles` (default every style) and `speeches`."""
+    """All figures of one generator over `styles` (default every style) and `speeches`;
+    `real`: the training motion's figures (`real_motion`), for the jerk and speed ratios."""
     styles = list(range(len(gen.styles))) if styles is None else styles
     if len(speeches) < 2:
         raise S2AGInputError("the gesture figures need at least two speech clips")
@@ -292,7 +315,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                                  "onset_r", "onset_r_other", "beat", "beat_random",
                                  "beat_every_onset", "beat_random_every_onset",
                                  "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
-                                 "join_jerk", "other_jerk", "pause_speed_floor",
+                                 "join_jerk", "other_jerk", "speed", "pause_speed_floor",
                                  "speaking_speed_floor", "onset_r_floor")}
     space, take_means = [], {}
     for si in styles:
@@ -312,6 +335,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             acc["other_speech"].append(wrist_distance(a, o))
             acc["other_text"].append(wrist_distance(a, w))
             speed = wrist_speed(a)
+            acc["speed"].append(float(speed.mean()))
             m = min(speed.shape[-1], len(onset[i]))
             other_onset = np.resize(onset[(i + 1) % n], m)
             onsets = onset_times[i][onset_times[i] < m / FPS]
@@ -363,10 +387,10 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
         take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
         log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
-    return _summary(acc, space, take_means, gen.styles, real_jerk)
+    return _summary(acc, space, take_means, gen.styles, real or {})
 
 
-def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -> dict:
+def _summary(acc: dict, space: list, take_means: dict, names: list, real: dict) -> dict:
     mean = lambda k: float(np.nanmean(acc[k])) if acc[k] else float("nan")  # noqa: E731
     seed = mean("seed")
     out = {
@@ -387,7 +411,9 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real_jerk) -
         "beat_margin_every_onset": mean("beat_every_onset") - mean("beat_random_every_onset"),
         "stride_autocorrelation": mean("stride_ac"),
         "jerk_m_s3": mean("jerk"),
-        "jerk_ratio": mean("jerk") / real_jerk if real_jerk else float("nan"),
+        "jerk_ratio": mean("jerk") / real["jerk"] if real.get("jerk") else float("nan"),
+        "wrist_speed_m_s": mean("speed"),
+        "speed_ratio": mean("speed") / real["speed"] if real.get("speed") else float("nan"),
         "join_jerk_ratio": (mean("join_jerk") / mean("other_jerk")
                             if acc["join_jerk"] else float("nan")),
     }
@@ -452,6 +478,8 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("above_head", "frames, a wrist above the head", "{:.1%}"),
         ("above_shoulder", "frames, a wrist above its shoulder", "{:.1%}"),
         ("in_gesture_space", "frames, a wrist in the gesture space", "{:.1%}"),
+        ("wrist_speed_m_s", "wrist speed (m/s)", "{:.3f}"),
+        ("speed_ratio", "  over the training motion's", "{:.2f}"),
         ("jerk_ratio", "jerk / training motion's", "{:.2f}"),
         ("join_jerk_ratio", "jerk at window joins / elsewhere", "{:.2f}"),
         ("style_pairs_separated", "style pairs further apart than takes", "{:.0%}"),
@@ -487,6 +515,9 @@ def parse_args(argv=None):
     p.add_argument("--model", action="append", default=[],
                    help="weights to score (NAME=PATH or PATH; repeat for several)")
     p.add_argument("--rules", action="store_true", help="also score the rule-based baseline")
+    p.add_argument("--expressiveness", action="append", type=float, default=[],
+                   help="also score each model through the panel's Expressiveness control "
+                        "at this value, in its own rows (repeat for several)")
     p.add_argument("--corpus", help="corpus: held-out voices and the jerk reference")
     p.add_argument("--speech", default=str(DEFAULT_SPEECH), help="the shared speech folder")
     p.add_argument("--motion", default=None, help="Bandai npz for --rules (default: shared)")
@@ -518,6 +549,9 @@ def main(argv=None) -> int:
             bundles[name or Path(path).stem] = load_bundle(path)
         for name, b in bundles.items():
             gens[name] = NetworkGenerator(b)
+            for e in args.expressiveness:
+                gens[f"{name} at Expressiveness {e:g}"] = ShapedGenerator(
+                    gens[name], b.mean_dir_vec, e)
         any_bundle = next(iter(bundles.values()), None)
         lengths = np.asarray((any_bundle.skeleton or {}).get("training_bone_lengths_m")
                              or metrics.TED_BONE_LENGTHS, np.float32) if any_bundle else None
@@ -533,7 +567,7 @@ def main(argv=None) -> int:
                 lengths = bandai.bone_lengths(clips)
         if not gens:
             raise S2AGInputError("nothing to score: give --model and/or --rules")
-        real = real_motion_jerk(corpus, lengths) if corpus else None
+        real = real_motion(corpus, lengths) if corpus else None
         styles = None if args.styles == "all" else [int(x) for x in args.styles.split(",")]
         results = {}
         for set_name, speeches in sets.items():
