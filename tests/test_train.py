@@ -127,11 +127,27 @@ def test_speed_match_is_in_the_loss_and_falls(corpus_dir, tmp_path):
              "--speed-match", "4", batch=16)
 
 
+def test_speed_level_is_in_the_loss_and_falls(corpus_dir, tmp_path):
+    """--speed-level adds the windows' mean-speed term; it starts equal and falls further."""
+    plain, level = tmp_path / "plain", tmp_path / "level"
+    _run(corpus_dir, plain, 12, batch=16)
+    _run(corpus_dir, level, 12, "--speed-level", "8", batch=16)
+    a, b = _losses(plain), _losses(level)
+    assert a[0]["speed_level"] == pytest.approx(b[0]["speed_level"], rel=1e-6)
+    assert a[0]["speed_level"] <= a[0]["speed"]  # a mean's difference is at most the frames'
+    assert b[0]["total"] > a[0]["total"]
+    assert (np.mean([r["speed_level"] for r in b[-4:]])
+            < np.mean([r["speed_level"] for r in a[-4:]]))
+    with pytest.raises(train.S2AGInputError, match="speed_level"):
+        _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
+             "--speed-level", "8", batch=16)
+
+
 def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
     _run(corpus_dir, tmp_path, 1)
     log = tmp_path / "train_log.csv"
     rows = list(csv.reader(open(log)))
-    old = [r[:-2] for r in rows]          # as written before seed_huber and speed were logged
+    old = [r[:-3] for r in rows]   # as written before seed_huber, speed, speed_level were logged
     with open(log, "w", newline="") as f:
         csv.writer(f).writerows(old)
     _run(corpus_dir, tmp_path, 2, "--resume", str(tmp_path / "checkpoint.safetensors"))

@@ -19,6 +19,11 @@ generated and the captured wrists' speeds. Regression averages over the gesture 
 speech does not decide, and opposite directions cancel into small, even motion that never
 rests; a speed is direction-free, so matching it asks for motion where the speech has
 strokes and stillness where it pauses, without saying which way the hand goes.
+A fourth, off by default: `speed_level` * 500 * the mean absolute difference between the
+generated and the captured window's mean wrist speed. A frame's absolute speed difference
+is minimised by the median speed, which is low where the speech does not decide the
+timing, so the motion stays small; a window's mean speed is less skewed and asks for as
+much motion as the captured window has, leaving the frame-level terms to time it.
 Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
 """
 
@@ -45,6 +50,7 @@ class LossWeights:
     diversity: float = 0.05
     seed_follow: float = 0.0   # extra weight of the seed frames' Huber (0: the reference)
     speed_match: float = 0.0   # weight of the wrist-speed term (0: the reference)
+    speed_level: float = 0.0   # weight of the window's mean wrist-speed term (0: the reference)
 
 
 @dataclass
@@ -166,9 +172,12 @@ class S2AGTrainer:
         out_other, z_other, _, _ = self.gen(b.pre_seq, b.words, b.audio, other)
         div = diversity_term(out, out_other, z, z_other)
         k = kld(mu, log_var)
-        speed_term = F.l1_loss(wrist_speeds(out), wrist_speeds(reg_target))
+        speed, speed_target = wrist_speeds(out), wrist_speeds(reg_target)
+        speed_term = F.l1_loss(speed, speed_target)
+        level_term = F.l1_loss(speed.mean(dim=1), speed_target.mean(dim=1))
         loss = (self.w.regression * (regression + self.w.seed_follow * seed_term
-                                     + self.w.speed_match * speed_term)
+                                     + self.w.speed_match * speed_term
+                                     + self.w.speed_level * level_term)
                 + self.w.kld * k + self.w.diversity * div)
         if use_gan:
             gen_gan = -torch.mean(torch.log(self.disc(out) + LOG_EPS))
@@ -179,6 +188,6 @@ class S2AGTrainer:
         self.opt_g.step()
         self.steps += 1
         losses.update(huber=regression.item(), seed_huber=seed_term.item(),
-                      speed=speed_term.item(), kld=k.item(), diversity=div.item(),
+                      speed=speed_term.item(), speed_level=level_term.item(), kld=k.item(), diversity=div.item(),
                       total=loss.item())
         return losses
