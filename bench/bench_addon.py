@@ -11,6 +11,7 @@ write: retargeting + keys). Prints one table. The bulk-keys vs keyframe_insert c
 bench_keys.py's. Run by hand:
 
     .venv/bin/python bench/bench_addon.py [--seconds 60] [--samples 8] [--repeats 3]
+        [--model s2ag|raw_wave]
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 MANIFEST = REPO.parent / "shared" / "data" / "speech" / "manifest.json"
-BUNDLED = REPO / "model_runtime" / "weights" / "s2ag_compact.safetensors"
 MODULE = "bl_ext.user_default.s2ag"
 IN_BPY = "--in-bpy"   # argv[2] of the subprocess: run the bpy half of this file
 TARGET_S = 1.0
@@ -82,11 +82,16 @@ def write_speech(work: Path, seconds: float, manifest: Path) -> tuple:
     return wav, txt, len(clips), spoken / 16000
 
 
-def weights_file(work: Path, transcript: str) -> tuple[Path, bool]:
-    """(path, bundled?): the bundled weights, else an untrained compact bundle."""
-    if BUNDLED.is_file():
-        return BUNDLED, True
+def bundled_weights() -> dict:
     _runtime()
+    from model_runtime.generate import BUNDLED_WEIGHTS
+    return BUNDLED_WEIGHTS
+
+
+def weights_file(work: Path, transcript: str, model: str) -> tuple[Path, bool]:
+    """(path, bundled?): the bundled model's weights, else an untrained compact bundle."""
+    if bundled_weights()[model].is_file():
+        return bundled_weights()[model], True
     from model_runtime.untrained import untrained_bundle
     from model_runtime.weights import save_bundle
     return save_bundle(untrained_bundle(transcript), work / "untrained.safetensors"), False
@@ -104,6 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--manifest", type=Path, default=MANIFEST)
+    ap.add_argument("--model", choices=tuple(bundled_weights()), default="s2ag",
+                    help="the bundled model to time")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="s2ag-bench-addon-") as tmp:
         tmp = Path(tmp)
@@ -114,7 +121,7 @@ def main(argv=None) -> int:
         zip_path, t_zip = _timed(build_zip, tmp / "dist")
         speech, t_speech = _timed(write_speech, tmp, args.seconds, args.manifest)
         wav, txt, n_clips, spoken = speech
-        (weights, bundled), t_weights = _timed(weights_file, tmp, txt.read_text())
+        (weights, bundled), t_weights = _timed(weights_file, tmp, txt.read_text(), args.model)
         r, t_sub = _timed(lambda: run_driver(
             Path(__file__), zip_path, tmp / "work", IN_BPY, weights, wav, txt,
             args.samples, args.repeats, timeout=240)[0])
@@ -143,7 +150,7 @@ def _weights_lines(bundled: bool, weights: Path) -> list:
         return [f"weights: the bundled {weights.relative_to(REPO)}"]
     bar = "!" * 98
     return [bar,
-            f"!!! NO BUNDLED WEIGHTS: {BUNDLED.relative_to(REPO)} does not exist.",
+            "!!! NO BUNDLED WEIGHTS: this tree has no trained model of that name.",
             "!!! Timed with an UNTRAINED compact bundle (model_runtime.untrained, saved with",
             "!!! weights.save_bundle): the compact preset's layers and sizes, random values,",
             "!!! a vocabulary of this transcript only. The motion is meaningless; rerun this",

@@ -21,7 +21,12 @@ from .weights import ModelBundle
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "s2ag_compact.safetensors"
+# The bundled models by name: the paper's S2AG (the default), and its "w/o MFCC" ablation
+# (GTC's raw-waveform audio encoder), which on our corpus follows the speech more closely.
+BUNDLED_WEIGHTS = {"s2ag": WEIGHTS_DIR / "s2ag_compact.safetensors",
+                   "raw_wave": WEIGHTS_DIR / "s2ag_compact_raw_wave.safetensors"}
+DEFAULT_MODEL = "s2ag"
+DEFAULT_WEIGHTS = BUNDLED_WEIGHTS[DEFAULT_MODEL]
 
 
 @dataclass

@@ -31,6 +31,7 @@ import bpy
 from ..model_runtime import batch, bvh, subtitles, take_keys, weights
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.generate import BUNDLED_WEIGHTS, DEFAULT_MODEL
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -121,8 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "BVH (default: the model's own talking pose)")
     sty.add_argument("--seed-bvh-frame", type=int, help="its frame (default 0)")
     mdl = ap.add_argument_group("model")
+    mdl.add_argument("--model", choices=tuple(BUNDLED_WEIGHTS), default=None,
+                     help="the bundled model: s2ag, the paper's (default), or raw_wave, its "
+                     "w/o-MFCC ablation, which follows the speech's loudness more closely")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
-                     "checkpoint; default: the bundled weights)")
+                     "checkpoint; default: the bundled --model)")
     mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"),
                      help="auto: torch when importable, else numpy (default auto)")
     ap.add_argument("--verbose", action="store_true", help="show Blender's own render log")
@@ -234,8 +238,7 @@ def check_options(args) -> Options:
         bvh.seed_pose_from_bvh(args.seed_bvh, args.seed_bvh_frame)  # fails now, not per pair
     # The weights load (and the style is found in them) before any pair runs.
     try:
-        _key, bundle = weights_cache.bundle_for(weights_cache.weights_file(
-            str(args.weights.resolve()) if args.weights else ""))
+        _key, bundle = weights_cache.bundle_for(_weights_file(args))
     except S2AGInputError as exc:
         raise UsageError(f"--weights: {exc}" if args.weights else str(exc)) from None
     weights.style_index(bundle, args.style)
@@ -321,7 +324,8 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
               else audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start))
     return pipeline.Choices(
         obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
-        weights_path=str(a.weights.resolve()) if a.weights else "", engine=a.engine,
+        weights_path=str(a.weights.resolve()) if a.weights else "",
+        model=a.model or DEFAULT_MODEL, engine=a.engine,
         style=a.style, n_samples=a.samples, seed=a.seed, variation=a.variation,
         shaping=opts.shaping,
         seed_bvh=(str(a.seed_bvh.resolve()), a.seed_bvh_frame) if a.seed_bvh else None,
@@ -477,17 +481,25 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     if args.list_styles:
-        return _list_styles(args.weights)
+        return _list_styles(args)
     with _own_lines_only(not args.verbose):
         return _run(args)
 
 
-def _list_styles(weights_path: Path | None) -> int:
+def _weights_file(args) -> Path:
+    """--weights, or the bundled --model."""
+    if args.weights is not None and args.model is not None:
+        raise UsageError("--model picks a bundled model and --weights a file: give one of them")
+    return weights_cache.weights_file(str(args.weights.resolve()) if args.weights else "",
+                                      args.model or DEFAULT_MODEL)
+
+
+def _list_styles(args) -> int:
     """The styles --style accepts, by index and name, under the weights' name and licence."""
     try:
-        path = weights_cache.weights_file(str(weights_path.resolve()) if weights_path else "")
+        path = _weights_file(args)
         _key, bundle = weights_cache.bundle_for(path)
-    except S2AGInputError as exc:
+    except (S2AGInputError, UsageError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     licence = bundle.provenance.get("licence", "not stated in the file")

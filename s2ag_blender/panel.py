@@ -89,7 +89,8 @@ class S2AG_PT_main(bpy.types.Panel):
     def _style(self, layout, settings):
         box = layout.box()
         box.label(text="Style", icon='POSE_HLT')
-        if not settings.weights_path and not weights_cache.bundled_weights_installed():
+        if not settings.weights_path and not weights_cache.bundled_weights_installed(
+                settings.model):
             box.label(text=weights_cache.NO_MODEL_LINE, icon='ERROR')
         box.prop(settings, "style")
         box.prop(settings, "n_samples")
@@ -114,6 +115,9 @@ class S2AG_PT_main(bpy.types.Panel):
             row.prop(settings, "style_sample", slider=True)
             row.label(text=f"of {count}")
         sub = box.column()
+        row = sub.row()
+        row.active = not settings.weights_path   # a chosen file replaces the bundled model
+        row.prop(settings, "model")
         sub.prop(settings, "weights_path")
         sub.prop(settings, "engine")
         sub.prop(settings, "push_to_nla")

@@ -59,7 +59,8 @@ class Choices:
     obj: object                    # the armature
     speech: audio_source.Speech    # 16 kHz samples, name, the frame the keys start at
     track: subtitles.TextTrack
-    weights_path: str = ""         # "" : the bundled weights
+    weights_path: str = ""         # "" : the bundled `model`
+    model: str = "s2ag"            # a key of generate.BUNDLED_WEIGHTS
     engine: str = "auto"
     style: object = None           # a style of the weights by index or name; None: the first
     n_samples: int = 8
@@ -87,6 +88,7 @@ def choices_from_settings(context) -> Choices:
     return Choices(
         obj=obj, speech=speech, track=track,
         weights_path=bpy.path.abspath(settings.weights_path) if settings.weights_path else "",
+        model=settings.model,
         engine=settings.engine, style=settings.style, n_samples=int(settings.n_samples),
         seed=int(settings.seed), variation=float(settings.variation),
         shaping=take_keys.Shaping.of_options(
@@ -145,7 +147,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     c = choices or choices_from_settings(context)
     rig.check_armature(c.obj)
     mapping, warnings, detected = _mapping(c.obj, scene.s2ag)
-    key, bundle = weights_cache.bundle_for(weights_cache.weights_file(c.weights_path))
+    key, bundle = weights_cache.bundle_for(weights_cache.weights_file(c.weights_path, c.model))
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
     speaker = weights.style_index(bundle, c.style)
     speech = c.speech

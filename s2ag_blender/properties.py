@@ -25,7 +25,7 @@ _style_items_alive: list = []
 
 def _style_items(settings, _context):
     names = weights_cache.speaker_names(bpy.path.abspath(settings.weights_path)
-                                        if settings.weights_path else "")
+                                        if settings.weights_path else "", settings.model)
     if names:
         items = [(str(i), name, f"Speaker style {i} stored in the weights")
                  for i, name in enumerate(names)]
@@ -132,9 +132,15 @@ class S2AG_Settings(bpy.types.PropertyGroup):
                                 description="The BVH frame (from 0) whose pose starts the motion")
 
     # --- model and output
+    model: EnumProperty(
+        name="Model", default='s2ag',
+        items=(('s2ag', "S2AG", "The paper's model (MFCC audio encoder)"),
+               ('raw_wave', "S2AG Raw Wave", "The paper's w/o-MFCC ablation (a raw-waveform "
+                "audio encoder): follows the speech's loudness more closely and moves more")),
+        description="The bundled model, used when no Weights file is chosen")
     weights_path: StringProperty(name="Weights", subtype='FILE_PATH',
                                  description="A .safetensors weights file or the authors' "
-                                 "checkpoint (empty: the bundled weights)")
+                                 "checkpoint (empty: the bundled Model)")
     engine: EnumProperty(
         name="Engine", default='auto',
         items=(('auto', "Auto", "torch when installed, else numpy"),

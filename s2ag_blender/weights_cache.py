@@ -13,11 +13,11 @@ from pathlib import Path
 from ..model_runtime import backend
 from ..model_runtime.checkpoint_import import load_any
 from ..model_runtime.errors import S2AGInputError
-from ..model_runtime.generate import DEFAULT_WEIGHTS
+from ..model_runtime.generate import BUNDLED_WEIGHTS, DEFAULT_MODEL
 
 NO_BUNDLED_WEIGHTS = ("no trained weights are bundled in this build; choose a weights file (the "
                       "S2AG panel's Weights, or --weights on the command line): "
-                      "s2ag_compact.safetensors comes with the project's full build "
+                      "the bundled models come with the project's full build "
                       "(s2ag-<version>-full.zip, CC BY-NC 4.0)")
 NO_MODEL_LINE = "No S2AG model installed: choose a Weights file (the full build has one)"
 
@@ -26,18 +26,21 @@ _bundles: dict = {}   # key -> ModelBundle or the S2AGInputError it raised
 _engines: dict = {}   # (key, engine choice) -> engine
 
 
-def bundled_weights_installed() -> bool:
+def bundled_weights_installed(model: str = DEFAULT_MODEL) -> bool:
     """False in the platform build, which ships no model."""
-    return DEFAULT_WEIGHTS.is_file()
+    return BUNDLED_WEIGHTS[model].is_file()
 
 
-def weights_file(chosen: str) -> Path:
-    """The file to load: the chosen one (already made absolute), or the bundled default."""
+def weights_file(chosen: str, model: str = DEFAULT_MODEL) -> Path:
+    """The file to load: the chosen one (already made absolute), or the bundled `model`."""
     if chosen:
         return Path(chosen)
-    if not DEFAULT_WEIGHTS.is_file():
+    if model not in BUNDLED_WEIGHTS:
+        raise S2AGInputError(f"there is no bundled model '{model}'; choose one of "
+                             f"{', '.join(BUNDLED_WEIGHTS)}")
+    if not BUNDLED_WEIGHTS[model].is_file():
         raise S2AGInputError(NO_BUNDLED_WEIGHTS)
-    return DEFAULT_WEIGHTS
+    return BUNDLED_WEIGHTS[model]
 
 
 def _key(path: Path):
@@ -83,11 +86,11 @@ def engine_for(key, bundle, prefer: str = "auto"):
     return engine
 
 
-def speaker_names(path_or_none) -> list[str] | None:
+def speaker_names(path_or_none, model: str = DEFAULT_MODEL) -> list[str] | None:
     """The style names stored in the weights, or None when they cannot be read (never raises:
     the panel's style picker calls this while drawing)."""
     try:
-        path = weights_file(path_or_none or "")
+        path = weights_file(path_or_none or "", model)
         return list(bundle_for(path)[1].speakers)
     except S2AGInputError:
         return None

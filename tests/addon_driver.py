@@ -419,6 +419,43 @@ def style_choice(bpy, r):
     settings.style, settings.n_samples, settings.variation = "0", 8, 1.0
 
 
+def _quaternion_keys(action) -> np.ndarray:
+    from bpy_extras import anim_utils
+    bag = anim_utils.action_get_channelbag_for_slot(action, action.slots[0])
+    out = []
+    for fc in sorted(bag.fcurves, key=lambda f: (f.data_path, f.array_index)):
+        if fc.data_path.endswith(".rotation_quaternion"):
+            co = np.empty(2 * len(fc.keyframe_points), np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            out.append(co[1::2])
+    return np.concatenate(out)
+
+
+def bundled_models(bpy, r, weights):
+    """With no Weights file the Model picks a bundled model: each one animates the rig, and
+    differently; the style list is the chosen model's."""
+    settings = bpy.context.scene.s2ag
+    generate = importlib.import_module(f"{MODULE}.model_runtime.generate")
+    r["bundled_installed"] = all(p.is_file() for p in generate.BUNDLED_WEIGHTS.values())
+    if not r["bundled_installed"]:
+        return
+    settings.weights_path = ""
+    settings.style, settings.n_samples, settings.variation = "0", 1, 0.0
+    keys = {}
+    for model in ('s2ag', 'raw_wave'):
+        settings.model = model
+        before = {a.name for a in bpy.data.actions}
+        result, error = _call(bpy.ops.s2ag.animate)
+        new = [a for a in bpy.data.actions if a.name not in before]
+        r[f"model_{model}"] = [result, error, len(new)]
+        if new:
+            keys[model] = _quaternion_keys(new[0])
+    if len(keys) == 2 and keys["s2ag"].shape == keys["raw_wave"].shape:
+        r["models_key_difference"] = float(np.abs(keys["s2ag"] - keys["raw_wave"]).max())
+    settings.model, settings.weights_path = 's2ag', weights
+    settings.style, settings.n_samples, settings.variation = "0", 8, 1.0
+
+
 def other_sources(bpy, r, wav, work):
     """Each text source and the audio-file source, one sample each."""
     scene = bpy.context.scene
@@ -680,6 +717,7 @@ def main(zip_path, weights, wav, work):
     srt_mirror_run(bpy, pipeline, skeleton, r, obj_name, wav, work)
     panel_draws(bpy, r)
     style_choice(bpy, r)
+    bundled_models(bpy, r, weights)
     worker_runs(bpy, pipeline, worker_mod, r)
     modal_path(bpy, r)
     other_sources(bpy, r, wav, work)

@@ -164,7 +164,7 @@ def test_panel_and_mapping_list_draw_with_real_ui_calls(run):
                    "s2ag.load_mapping", "s2ag.save_mapping"}
     props = {arg for kind, arg in idle if kind in ("prop", "prop_search")}
     assert {"sound_strip", "text_source", "target", "style", "n_samples", "seed", "variation",
-            "expressiveness", "mirror", "style_sample", "weights_path", "engine",
+            "expressiveness", "mirror", "style_sample", "model", "weights_path", "engine",
             "push_to_nla"} <= props
     assert ["template_list", ""] in idle
     assert any(kind == "progress" for kind, _ in running)
@@ -179,6 +179,14 @@ def test_style_picker_lists_the_weights_styles_and_names_the_takes(run):
     assert r["style_new_actions"] == ["austen S2AG style untrained style 2 take 0"]
     progress, status = r["job_state"]
     assert progress == 1.0 and status.startswith("S2AG: 3 takes on 'S2AG Mannequin.001'")
+
+
+def test_the_model_picks_a_bundled_model_when_no_weights_file_is_chosen(run):
+    r, _ = run
+    assert r["bundled_installed"]          # the zip carries both bundled models
+    for model in ("s2ag", "raw_wave"):
+        assert r[f"model_{model}"] == [["FINISHED"], None, 1], r[f"model_{model}"]
+    assert r["models_key_difference"] > 0.01    # another network, other motion
 
 
 def test_every_text_source_and_the_audio_file_source_animate(run):

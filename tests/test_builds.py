@@ -40,8 +40,9 @@ def test_the_platform_build_leaves_the_weights_out_and_names_its_licence(zips):
     assert "model_runtime/assets/speech/austen_0870.wav" in names    # public domain
     full_manifest, full_names = _manifest(full)
     assert full_manifest["license"] == ["SPDX:GPL-3.0-or-later", "SPDX:CC-BY-NC-4.0"]
-    assert "model_runtime/weights/s2ag_compact.safetensors" in full_names
-    assert set(names) == set(full_names) - {"model_runtime/weights/s2ag_compact.safetensors"}
+    weights = set(build_extension.WEIGHTS)
+    assert weights <= set(full_names)
+    assert set(names) == set(full_names) - weights
     assert full.stat().st_size > 10 * platform.stat().st_size
 
 

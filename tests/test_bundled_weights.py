@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from model_runtime import backend
-from model_runtime.generate import ASSETS_DIR, DEFAULT_WEIGHTS, Request, generate
+from model_runtime.generate import ASSETS_DIR, BUNDLED_WEIGHTS, Request, generate
 from model_runtime.synthesis import Style
 from model_runtime.weights import load_bundle
 
@@ -13,14 +13,24 @@ SPEECH = ASSETS_DIR / "speech" / "austen_0870.wav"
 TEXT = (ASSETS_DIR / "speech" / "austen_0870.txt").read_text()
 
 
-@pytest.fixture(scope="module")
-def bundle():
-    assert DEFAULT_WEIGHTS.stat().st_size <= 20 * 2**20  # the issue's size limit
-    return load_bundle(DEFAULT_WEIGHTS)
+# the bundled models' variants: the paper's S2AG, and its w/o-MFCC ablation
+VARIANTS = {"s2ag": "s2ag", "raw_wave": "no_mfcc"}
+
+
+def test_the_bundled_models_fit_the_size_limit():
+    assert set(BUNDLED_WEIGHTS) == set(VARIANTS)
+    assert sum(p.stat().st_size for p in BUNDLED_WEIGHTS.values()) <= 20 * 2**20
+    for name, path in BUNDLED_WEIGHTS.items():
+        assert load_bundle(path).config.variant == VARIANTS[name], name
+
+
+@pytest.fixture(scope="module", params=sorted(BUNDLED_WEIGHTS))
+def bundle(request):
+    return load_bundle(BUNDLED_WEIGHTS[request.param])
 
 
 def test_metadata_says_what_it_is(bundle):
-    assert bundle.config.variant == "s2ag"
+    assert bundle.provenance["selection"]
     assert "CC BY-NC 4.0" in bundle.provenance["licence"]
     assert len(bundle.speakers) == bundle.config.n_speakers >= 2
     assert all("/" in name for name in bundle.speakers)  # (actor, style) labels

@@ -29,7 +29,7 @@ LJ = "speech/ljspeech"
 OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--blend", "--rig",
            "--out", "--outputs", "--overwrite", "--resolution", "--side-by-side", "--fps",
            "--style", "--samples", "--sample", "--seed", "--variation", "--expressiveness",
-           "--mirror", "--seed-bvh", "--seed-bvh-frame", "--weights", "--engine", "--verbose",
+           "--mirror", "--seed-bvh", "--seed-bvh-frame", "--model", "--weights", "--engine", "--verbose",
            "--list-styles", "--start-from", "--blend-in", "--return-to-start", "--blend-out")
 
 
@@ -86,6 +86,9 @@ def test_list_styles_names_the_weights_licence_and_every_style(env):
                         f"{bundle.provenance['licence']}")
     assert [ln.split(None, 1) for ln in lines[1:]] == [[str(i), n] for i, n in
                                                       enumerate(bundle.speakers)]
+    proc = run_cli(installed, profile, "--list-styles", "--model", "raw_wave")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("s2ag_compact_raw_wave.safetensors: ")
 
 
 def test_one_pair_writes_every_output_and_a_summary(single):
@@ -266,6 +269,8 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         (["--out", out, "--fps", "0.3"], "--fps must be a frame rate from 1"),
         (["--out", out, "--variation", "nan"], "finite"),
         (["--out", out, "--weights", no_rig], "--weights: cannot import"),
+        (["--out", out, "--weights", no_rig, "--model", "raw_wave"], "give one of them"),
+        (["--out", out, "--model", "nobody"], "invalid choice: 'nobody'"),
         (["--out", out, "--blend", no_rig, "--outputs", "bvh"], "has no armature"),
         (["--out", out, "--seed", "99999999999999999999999"], "--seed must be a whole number"),
         (["--out", out, "--seed", "-1"], "--seed must be a whole number from 0"),

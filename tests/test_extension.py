@@ -18,6 +18,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
 import build_extension  # noqa: E402
+from model_runtime.generate import BUNDLED_WEIGHTS  # noqa: E402
 HELPER = Path(__file__).with_name("blender_install_helper.py")
 
 # What the zip may hold at its top level, and what it must hold.
@@ -96,8 +97,9 @@ def test_built_zip_holds_the_package_and_nothing_else(built_zip, blender_ext, va
         assert parts[0] not in {"tests", "bench", "docs", "out", "dist", "build"}, n
     # What animating needs ships; the torch-only training and evaluation tooling does not.
     assert "model_runtime/assets/speech/austen_0870.wav" in names
-    weights = REPO / "model_runtime" / "weights" / "s2ag_compact.safetensors"
-    assert not weights.exists() or "model_runtime/weights/s2ag_compact.safetensors" in names
+    for weights in BUNDLED_WEIGHTS.values():
+        rel = weights.relative_to(REPO).as_posix()
+        assert not weights.exists() or rel in names, rel
     # What ships is exactly the inference runtime: every module but the training wing.
     runtime = {p.relative_to(REPO).as_posix() for p in (REPO / "model_runtime").rglob("*.py")
                if "training" not in p.relative_to(REPO / "model_runtime").parts

@@ -150,22 +150,24 @@ def test_the_expressiveness_control_is_scored_apart_and_scales_the_motion():
     assert args.expressiveness == [2.0, 1.5]
 
 
-# Set from the shipped weights' own figures on this subset with a margin: they score 1.77
-# and 0.36 here; the weights shipped before, which ignored the speech, 0.09 and 1.02.
+# Set from the bundled models' own figures on this subset with a margin: S2AG scores 1.57
+# and 0.36 here, the raw-wave model 1.51 and 0.23; the weights shipped before the speech
+# drove the corpus, which ignored the speech, 0.09 and 1.02.
 REVERSED_OVER_SEED_MIN = 1.0
 PAUSE_OVER_SPEAKING_MAX = 0.6
 
 
-def test_the_bundled_model_follows_the_speech(data_dir):
-    """Fails if the shipped weights stop following the speech: reversing the speech must
+@pytest.mark.parametrize("model", ["s2ag", "raw_wave"])
+def test_the_bundled_model_follows_the_speech(data_dir, model):
+    """Fails if a bundled model stops following the speech: reversing the speech must
     move the wrists more than another noise seed does, and the hands must slow down in a
     pause. Through `generate.generate`, as the add-on runs the model."""
-    from model_runtime.generate import DEFAULT_WEIGHTS
+    from model_runtime.generate import BUNDLED_WEIGHTS
     from model_runtime.weights import load_bundle
 
     from model_runtime import backend
 
-    bundle = load_bundle(DEFAULT_WEIGHTS)
+    bundle = load_bundle(BUNDLED_WEIGHTS[model])
     # the numpy engine, as inside Blender
     gen = gf.NetworkGenerator(bundle, backend.load_engine(bundle.config, bundle.generator,
                                                           prefer="numpy"))

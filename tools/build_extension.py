@@ -27,7 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = ("__init__.py", "blender_manifest.toml", "LICENSE", "README.md", "model_runtime",
            "s2ag_blender")
-WEIGHTS = "model_runtime/weights/s2ag_compact.safetensors"
+WEIGHTS = ("model_runtime/weights/s2ag_compact.safetensors",
+           "model_runtime/weights/s2ag_compact_raw_wave.safetensors")
 PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
 
 
@@ -77,7 +78,8 @@ def platform_tree(dest: Path) -> Path:
             shutil.copytree(src, dest / name, ignore=ignore)
         else:
             shutil.copy2(src, dest / name)
-    (dest / WEIGHTS).unlink(missing_ok=True)
+    for rel in WEIGHTS:
+        (dest / rel).unlink(missing_ok=True)
     manifest = dest / "blender_manifest.toml"
     text, n = re.subn(r"^license = \[.*\]$", PLATFORM_LICENCE,
                       manifest.read_text(encoding="utf-8"), flags=re.M)
@@ -92,8 +94,9 @@ def build(out: Path) -> tuple[Path, Path]:
     version = _version()
     full = out / f"s2ag-{version}-full.zip"
     platform = out / f"s2ag-{version}.zip"
-    if not (REPO / WEIGHTS).is_file():
-        raise RuntimeError(f"{WEIGHTS} is missing: the full build needs the trained weights")
+    for rel in WEIGHTS:
+        if not (REPO / rel).is_file():
+            raise RuntimeError(f"{rel} is missing: the full build needs the trained weights")
     run_builder("validate", REPO)
     run_builder("build", "--source-dir", REPO, "--output-filepath", full)
     with tempfile.TemporaryDirectory(prefix="s2ag-platform-") as tmp:
