@@ -188,6 +188,6 @@ class S2AGTrainer:
         self.opt_g.step()
         self.steps += 1
         losses.update(huber=regression.item(), seed_huber=seed_term.item(),
-                      speed=speed_term.item(), speed_level=level_term.item(), kld=k.item(), diversity=div.item(),
-                      total=loss.item())
+                      speed=speed_term.item(), speed_level=level_term.item(), kld=k.item(),
+                      diversity=div.item(), total=loss.item())
         return losses
