@@ -90,8 +90,9 @@ def bundled_weights() -> dict:
 
 def weights_file(work: Path, transcript: str, model: str) -> tuple[Path, bool]:
     """(path, bundled?): the bundled model's weights, else an untrained compact bundle."""
-    if bundled_weights()[model].is_file():
-        return bundled_weights()[model], True
+    path = bundled_weights()[model]
+    if path.is_file():
+        return path, True
     from model_runtime.untrained import untrained_bundle
     from model_runtime.weights import save_bundle
     return save_bundle(untrained_bundle(transcript), work / "untrained.safetensors"), False

@@ -22,7 +22,7 @@ from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget
                              take_keys, weights)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
-from ..model_runtime.generate import Request, generate
+from ..model_runtime.generate import DEFAULT_MODEL, Request, generate
 from ..model_runtime.synthesis import Motion, Style
 from ..model_runtime.timing import SAMPLE_RATE
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
@@ -60,7 +60,7 @@ class Choices:
     speech: audio_source.Speech    # 16 kHz samples, name, the frame the keys start at
     track: subtitles.TextTrack
     weights_path: str = ""         # "" : the bundled `model`
-    model: str = "s2ag"            # a key of generate.BUNDLED_WEIGHTS
+    model: str = DEFAULT_MODEL     # a key of generate.BUNDLED_WEIGHTS
     engine: str = "auto"
     style: object = None           # a style of the weights by index or name; None: the first
     n_samples: int = 8
