@@ -173,7 +173,7 @@ def _rows(r: dict, k: int) -> list:
         _row("  of which: audio decode (aud) + 16 kHz check", st["audio"]),
         _row("run: text alignment + features + synthesis", st["run"]),
         _row("  of which: text alignment (plain text)", st["align"]),
-        _row("  of which: audio features + word inputs, all windows", st["features"]),
+        _row("  of which: audio + word features, all windows", st["features"]),
         _row(f"  of which: synthesis, numpy engine, K={k} (the rest)", synth),
         _row(f"write: retarget + bulk keys, {k} takes", st["write"]),
         _row("prepare + run + write", summed),
