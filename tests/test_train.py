@@ -84,21 +84,6 @@ def test_select_best_snapshot_by_validation(corpus_dir, tmp_path):
     assert chosen["selected_from"] == min(scores, key=scores.get)
 
 
-def test_seed_follow_weighs_the_seed_frames(corpus_dir, tmp_path):
-    """With --seed-follow the seed frames' Huber is in the loss and falls further than
-    without it, at the same steps from the same start."""
-    plain, follow = tmp_path / "plain", tmp_path / "follow"
-    _run(corpus_dir, plain, 12, batch=16)
-    _run(corpus_dir, follow, 12, "--seed-follow", "4", batch=16)
-    a, b = _losses(plain), _losses(follow)
-    assert a[0]["seed_huber"] == pytest.approx(b[0]["seed_huber"], rel=1e-6)
-    assert b[0]["total"] > a[0]["total"]      # the extra term is in the loss
-    assert np.mean([r["seed_huber"] for r in b[-4:]]) < np.mean([r["seed_huber"] for r in a[-4:]])
-    with pytest.raises(train.S2AGInputError, match="seed_follow"):
-        _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
-             "--seed-follow", "4", batch=16)
-
-
 def test_wrist_speeds_are_the_joints_speeds():
     """The speed term's wrist speeds equal those of the joints forward kinematics gives."""
     torch = pytest.importorskip("torch")
@@ -114,33 +99,27 @@ def test_wrist_speeds_are_the_joints_speeds():
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def test_speed_match_is_in_the_loss_and_falls(corpus_dir, tmp_path):
-    plain, matched = tmp_path / "plain", tmp_path / "matched"
+@pytest.mark.parametrize("flag, weight, loss, arg", [
+    ("--seed-follow", "4", "seed_huber", "seed_follow"),   # the seed frames' Huber
+    ("--speed-match", "4", "speed", "speed_match"),        # the wrists' speed per frame
+    ("--speed-level", "8", "speed_level", "speed_level"),  # each window's mean wrist speed
+])
+def test_an_extra_loss_term_is_in_the_loss_and_falls(corpus_dir, tmp_path, flag, weight,
+                                                      loss, arg):
+    """Each of our extra terms: its loss starts equal with and without it (same start), the
+    total is larger with it, the term falls further with it, and a resumed run may not
+    change its weight."""
+    plain, weighted = tmp_path / "plain", tmp_path / "weighted"
     _run(corpus_dir, plain, 12, batch=16)
-    _run(corpus_dir, matched, 12, "--speed-match", "4", batch=16)
-    a, b = _losses(plain), _losses(matched)
-    assert a[0]["speed"] == pytest.approx(b[0]["speed"], rel=1e-6)
-    assert b[0]["total"] > a[0]["total"]
-    assert np.mean([r["speed"] for r in b[-4:]]) < np.mean([r["speed"] for r in a[-4:]])
-    with pytest.raises(train.S2AGInputError, match="speed_match"):
-        _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
-             "--speed-match", "4", batch=16)
-
-
-def test_speed_level_is_in_the_loss_and_falls(corpus_dir, tmp_path):
-    """--speed-level adds the windows' mean-speed term; it starts equal and falls further."""
-    plain, level = tmp_path / "plain", tmp_path / "level"
-    _run(corpus_dir, plain, 12, batch=16)
-    _run(corpus_dir, level, 12, "--speed-level", "8", batch=16)
-    a, b = _losses(plain), _losses(level)
-    assert a[0]["speed_level"] == pytest.approx(b[0]["speed_level"], rel=1e-6)
+    _run(corpus_dir, weighted, 12, flag, weight, batch=16)
+    a, b = _losses(plain), _losses(weighted)
+    assert a[0][loss] == pytest.approx(b[0][loss], rel=1e-6)
     assert a[0]["speed_level"] <= a[0]["speed"]  # a mean's difference is at most the frames'
-    assert b[0]["total"] > a[0]["total"]
-    assert (np.mean([r["speed_level"] for r in b[-4:]])
-            < np.mean([r["speed_level"] for r in a[-4:]]))
-    with pytest.raises(train.S2AGInputError, match="speed_level"):
+    assert b[0]["total"] > a[0]["total"]          # the extra term is in the loss
+    assert np.mean([r[loss] for r in b[-4:]]) < np.mean([r[loss] for r in a[-4:]])
+    with pytest.raises(train.S2AGInputError, match=arg):
         _run(corpus_dir, plain, 13, "--resume", str(plain / "checkpoint.safetensors"),
-             "--speed-level", "8", batch=16)
+             flag, weight, batch=16)
 
 
 def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
