@@ -49,19 +49,23 @@ def _fcurves(action, obj):
     return [(fc.data_path, fc.array_index, len(fc.keyframe_points)) for fc in bag.fcurves]
 
 
-def _key_difference(action, expected: dict) -> float:
-    """Largest difference between an action's quaternion keys and expected {bone: (N, 4)}."""
+def _quaternion_curves(action):
+    """(bone, component, key values) of each rotation_quaternion F-curve of an action."""
     from bpy_extras import anim_utils
     bag = anim_utils.action_get_channelbag_for_slot(action, action.slots[0])
-    worst, seen = 0.0, 0
     for fc in bag.fcurves:
-        if not fc.data_path.endswith(".rotation_quaternion"):
-            continue
-        bone = fc.data_path.split('"')[1]
-        co = np.empty(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        want = np.asarray(expected[bone])[:, fc.array_index]
-        worst = max(worst, float(np.abs(co[1::2] - want).max())) if len(co) // 2 == len(want) \
+        if fc.data_path.endswith(".rotation_quaternion"):
+            co = np.empty(2 * len(fc.keyframe_points), np.float32)
+            fc.keyframe_points.foreach_get("co", co)
+            yield fc.data_path.split('"')[1], fc.array_index, co[1::2]
+
+
+def _key_difference(action, expected: dict) -> float:
+    """Largest difference between an action's quaternion keys and expected {bone: (N, 4)}."""
+    worst, seen = 0.0, 0
+    for bone, component, values in _quaternion_curves(action):
+        want = np.asarray(expected[bone])[:, component]
+        worst = max(worst, float(np.abs(values - want).max())) if len(values) == len(want) \
             else float("inf")
         seen += 1
     return worst if seen == 4 * len(expected) else float("inf")
@@ -420,20 +424,14 @@ def style_choice(bpy, r):
 
 
 def _quaternion_keys(action) -> np.ndarray:
-    from bpy_extras import anim_utils
-    bag = anim_utils.action_get_channelbag_for_slot(action, action.slots[0])
-    out = []
-    for fc in sorted(bag.fcurves, key=lambda f: (f.data_path, f.array_index)):
-        if fc.data_path.endswith(".rotation_quaternion"):
-            co = np.empty(2 * len(fc.keyframe_points), np.float32)
-            fc.keyframe_points.foreach_get("co", co)
-            out.append(co[1::2])
-    return np.concatenate(out)
+    """Every quaternion key of an action, in bone and component order."""
+    curves = sorted(_quaternion_curves(action), key=lambda c: c[:2])
+    return np.concatenate([values for _, _, values in curves])
 
 
 def bundled_models(bpy, r, weights):
     """With no Weights file the Model picks a bundled model: each one animates the rig, and
-    differently; the style list is the chosen model's."""
+    differently."""
     settings = bpy.context.scene.s2ag
     generate = importlib.import_module(f"{MODULE}.model_runtime.generate")
     r["bundled_installed"] = all(p.is_file() for p in generate.BUNDLED_WEIGHTS.values())
