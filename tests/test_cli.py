@@ -23,6 +23,7 @@ from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli,
 
 from model_runtime import bvh, skeleton
 from model_runtime.generate import DEFAULT_WEIGHTS
+from model_runtime.training.evaluation import gesture_figures
 from model_runtime.weights import load_bundle
 
 LJ = "speech/ljspeech"
@@ -318,15 +319,9 @@ def test_seed_pose_from_a_bvh_file_starts_the_motion(env, data_dir, tmp_path):
     leaves at once, which the model card says."""
     installed, profile = env
     audio = data_dir / LJ / "LJ001-0002.wav"
-    hanging = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
-    hanging[4] = [-0.1, 1.0, 0.0]    # left upper arm down (TED: y down) ...
-    hanging[5] = [-0.1, 1.0, 0.1]    # ... and its forearm too
-    forward = hanging.copy()
-    forward[4] = [-0.2, 0.7, 0.7]    # the upper arm forward, the forearm forward and up
-    forward[5] = [0.3, -0.2, 0.95]
     starts = {}
-    for name, pose in (("hanging", hanging), ("forward", forward)):
-        pose = pose / np.linalg.norm(pose, axis=-1, keepdims=True)
+    # the left arm hanging; reaching forward (the gesture figures' seed-pose check)
+    for name, pose in gesture_figures.seed_test_poses().items():
         seed = tmp_path / f"{name}.bvh"
         seed.write_text(bvh.ten_joint_bvh_text(np.repeat(pose.reshape(1, 27), 3, 0), 15))
         out = tmp_path / name

@@ -134,6 +134,36 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert "under a 30 dB noise floor" in gf.markdown({"scripted": fig})
 
 
+class _Seeded(_Scripted):
+    """Loudness-driven like _Scripted; with `starts_at_seed` its motion blends from the
+    seed pose over its first second, else it ignores the seed pose."""
+
+    takes_seed_pose = True
+
+    def __init__(self, starts_at_seed: bool):
+        self.starts_at_seed = starts_at_seed
+
+    def __call__(self, wav, words, style, seed, k, seed_pose=None):
+        d = super().__call__(wav, words, style, seed, k)
+        if seed_pose is not None and self.starts_at_seed:
+            w = np.clip(np.arange(d.shape[1]) / gf.FPS, 0, 1)[None, :, None]
+            d = (1 - w) * np.asarray(seed_pose, np.float32) + w * d
+        return d
+
+
+def test_the_seed_pose_figure_sees_a_generator_that_ignores_the_seed():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    real = {"jerk": 1.0, "speed": 1.0}
+    honours = gf.figures(_Seeded(True), speeches, LENGTHS, takes=2, real=real)
+    ignores = gf.figures(_Seeded(False), speeches, LENGTHS, takes=2, real=real)
+    assert honours["seed_pose_honoured"] == 1.0
+    assert ignores["seed_pose_honoured"] == 0.5      # one start is nearer whatever it does
+    # generators without seed poses (the rules) have no such figure
+    assert np.isnan(gf.figures(_Scripted(), speeches, LENGTHS, takes=2,
+                               real=real)["seed_pose_honoured"])
+    assert "nearer their seed pose" in gf.markdown({"seeded": honours})
+
+
 def test_the_expressiveness_control_is_scored_apart_and_scales_the_motion():
     speeches = [_speech(6, 1), _speech(5, 2)]
     real = {"jerk": 1.0, "speed": 1.0}
@@ -161,7 +191,8 @@ PAUSE_OVER_SPEAKING_MAX = 0.6
 def test_the_bundled_model_follows_the_speech(data_dir, model):
     """Fails if a bundled model stops following the speech: reversing the speech must
     move the wrists more than another noise seed does, and the hands must slow down in a
-    pause. Through `generate.generate`, as the add-on runs the model."""
+    pause; and if it stops starting from a given seed pose. Through `generate.generate`,
+    as the add-on runs the model."""
     from model_runtime.generate import BUNDLED_WEIGHTS
     from model_runtime.weights import load_bundle
 
@@ -179,6 +210,7 @@ def test_the_bundled_model_follows_the_speech(data_dir, model):
     fig = gf.figures(gen, pick, lengths, takes=4, styles=[0, n // 2, n - 1])
     assert fig["reversed_over_seed"] >= REVERSED_OVER_SEED_MIN, fig
     assert fig["pause_over_speaking"] <= PAUSE_OVER_SPEAKING_MAX, fig
+    assert fig["seed_pose_honoured"] == 1.0, fig      # the panel's Seed BVH works
 
 
 def test_the_default_folders_are_the_shared_data_beside_the_repository():

@@ -47,6 +47,10 @@ E, in its own columns: a user control, not the model's result.
   take; `within` is the mean distance between two takes' mean poses of one style,
   `between` the distance between two styles' mean poses; the share of style pairs whose
   `between` exceeds the mean of their two `within`.
+- seed poses honoured (networks only; not an issue target, a check of the panel's Seed BVH):
+  per style, the first clip started from two seed poses (the left arm hanging; reaching
+  forward); the share of starts whose first frame's left upper arm is nearer its own seed's
+  than the other seed's.
 """
 
 from __future__ import annotations
@@ -163,6 +167,8 @@ def continuous(speeches: list[Speech]) -> tuple[np.ndarray, list]:
 class NetworkGenerator:
     """A bundle through `generate.generate`, as the add-on runs it."""
 
+    takes_seed_pose = True
+
     def __init__(self, bundle, engine=None):
         from ... import backend
 
@@ -171,11 +177,13 @@ class NetworkGenerator:
         self.styles = list(bundle.speakers)
         self.windows = True
 
-    def __call__(self, wav, words, style: int, seed: int, k: int) -> np.ndarray:
+    def __call__(self, wav, words, style: int, seed: int, k: int,
+                 seed_pose: np.ndarray | None = None) -> np.ndarray:
         from ...generate import Request, generate
 
         motion = generate(self.bundle, Request(speech=wav, text=words, n_samples=k,
-                                               style=synthesis.Style(speaker=style, seed=seed)),
+                                               style=synthesis.Style(speaker=style, seed=seed),
+                                               seed_pose=seed_pose),
                           engine=self.engine)
         return motion.trimmed()
 
@@ -290,6 +298,28 @@ def real_motion(corpus, bone_lengths, split: str = "train", limit: int = 400) ->
             "speed": float(np.concatenate([wrist_speed(j) for j in joints]).mean())}
 
 
+def seed_test_poses() -> dict:
+    """Two start poses the training motion holds (unit directions, (9, 3)): the left arm
+    hanging, and reaching forward with the forearm up (bones 4 and 5)."""
+    from ... import skeleton
+
+    hanging = skeleton.TED_MEAN_DIR_VEC.reshape(9, 3).astype(np.float64)
+    hanging[4], hanging[5] = [-0.1, 1.0, 0.0], [-0.1, 1.0, 0.1]
+    forward = hanging.copy()
+    forward[4], forward[5] = [-0.2, 0.7, 0.7], [0.3, -0.2, 0.95]
+    return {name: p / np.linalg.norm(p, axis=-1, keepdims=True)
+            for name, p in (("hanging", hanging), ("forward", forward))}
+
+
+def seed_pose_honoured(gen, speech: Speech, style: int) -> list[bool]:
+    """Per seed pose: is the first frame's left upper arm nearer its own seed's?"""
+    poses = seed_test_poses()
+    first = {name: gen(speech.wav, speech.words, style, 0, 1, seed_pose=p.reshape(27))[0, 0]
+             .reshape(9, 3)[4] for name, p in poses.items()}
+    return [float(first[a] @ poses[a][4]) > float(first[a] @ poses[b][4])
+            for a, b in (("hanging", "forward"), ("forward", "hanging"))]
+
+
 def _join_frames(n: int) -> np.ndarray:
     """Jerk indices (third differences) that touch a window join's cross-fade."""
     hit = np.zeros(max(n - 3, 0), bool)
@@ -316,7 +346,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                                  "beat_every_onset", "beat_random_every_onset",
                                  "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
                                  "join_jerk", "other_jerk", "speed", "pause_speed_floor",
-                                 "speaking_speed_floor", "onset_r_floor")}
+                                 "speaking_speed_floor", "onset_r_floor", "seed_pose")}
     space, take_means = [], {}
     for si in styles:
         t0 = time.time()
@@ -386,6 +416,8 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
         for k in range(takes):
             acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
         take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
+        if getattr(gen, "takes_seed_pose", False):
+            acc["seed_pose"] += seed_pose_honoured(gen, speeches[0], si)
         log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
     return _summary(acc, space, take_means, gen.styles, real or {})
 
@@ -416,6 +448,7 @@ def _summary(acc: dict, space: list, take_means: dict, names: list, real: dict) 
         "speed_ratio": mean("speed") / real["speed"] if real.get("speed") else float("nan"),
         "join_jerk_ratio": (mean("join_jerk") / mean("other_jerk")
                             if acc["join_jerk"] else float("nan")),
+        "seed_pose_honoured": mean("seed_pose"),
     }
     for key in ("above_head", "above_shoulder", "in_gesture_space"):
         out[key] = float(np.mean([s[key] for s in space]))
@@ -484,7 +517,8 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("join_jerk_ratio", "jerk at window joins / elsewhere", "{:.2f}"),
         ("style_pairs_separated", "style pairs further apart than takes", "{:.0%}"),
         ("style_between_cm", "  median distance between styles (cm)", "{:.2f}"),
-        ("style_within_cm", "  mean distance between takes (cm)", "{:.2f}"))
+        ("style_within_cm", "  mean distance between takes (cm)", "{:.2f}"),
+        ("seed_pose_honoured", "starts nearer their seed pose (Seed BVH)", "{:.0%}"))
 
 
 def markdown(results: dict) -> str:
