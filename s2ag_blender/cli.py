@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     mdl = ap.add_argument_group("model")
     mdl.add_argument("--model", choices=tuple(BUNDLED_WEIGHTS), default=None,
                      help="the bundled model: s2ag, the paper's (default), or raw_wave, its "
-                     "w/o-MFCC ablation, which follows the speech's loudness more closely")
+                     "w/o-MFCC ablation, which follows the speech's loudness more closely "
+                     "(and moves little on quiet recordings)")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
                      "checkpoint; default: the bundled --model)")
     mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"),
