@@ -64,6 +64,7 @@ class _Scripted:
 
     styles = ["only"]
     windows = False
+    takes_seed_pose = False
 
     def __call__(self, wav, words, style, seed, k):
         n = int(np.ceil(len(wav) / gf.SR * gf.FPS))

@@ -193,6 +193,8 @@ class ShapedGenerator:
     mean pose scaled, `take_keys.shaped_directions`): a user control, scored in its own
     rows and never as the model's result."""
 
+    takes_seed_pose = False
+
     def __init__(self, gen, mean_dir_vec, expressiveness: float):
         self.gen, self.mean_dir_vec, self.expressiveness = gen, mean_dir_vec, expressiveness
         self.styles, self.windows = gen.styles, gen.windows
@@ -208,6 +210,8 @@ class ShapedGenerator:
 class RuleGenerator:
     """The rule-based baseline: the corpus' own gesture units placed on the speech by
     `corpus.compose`, no network (each take its own random draw of units)."""
+
+    takes_seed_pose = False
 
     def __init__(self, clips, styles: list[str]):
         from ..corpus import compose
@@ -416,7 +420,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
         for k in range(takes):
             acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
         take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
-        if getattr(gen, "takes_seed_pose", False):
+        if gen.takes_seed_pose:
             acc["seed_pose"] += seed_pose_honoured(gen, speeches[0], si)
         log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
     return _summary(acc, space, take_means, gen.styles, real or {})
