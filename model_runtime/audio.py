@@ -34,6 +34,7 @@ MAX_PLAUSIBLE_PEAK = 16.0  # float samples beyond +24 dBFS are mis-scaled, not l
 MAX_CLIPPED_FRACTION = 0.01
 CLIP_LEVEL = 0.999  # "at the ceiling" means within 0.1 % of the peak
 CLIP_MIN_RUN = 3  # a flat top is at least this many equal-sign samples at the ceiling
+SPEAKING_DB = 30.0  # 20 ms frames within this of the loudest count as speaking
 
 # Resampler: Kaiser-windowed sinc with >= 100 dB stopband attenuation and its transition band
 # at about 92.5-99.5 % of the lower Nyquist (7.4-7.95 kHz when going down to 16 kHz), close to
@@ -345,6 +346,18 @@ def _check_level(x: np.ndarray) -> None:
 
 def _dbfs(level: float) -> str:
     return "-inf dBFS" if level <= 0 else f"{20 * math.log10(level):.0f} dBFS"
+
+
+def speaking_power(wav16k: np.ndarray) -> float:
+    """Mean power of the speech itself (full scale 1.0): 20 ms frames within SPEAKING_DB of
+    the loudest, so the pauses do not lower it."""
+    k = SAMPLE_RATE // 50
+    frames = wav16k[: len(wav16k) // k * k].reshape(-1, k)
+    if not len(frames):
+        return float(np.mean(wav16k ** 2)) if len(wav16k) else 0.0
+    power = np.mean(frames ** 2, axis=1)
+    active = power >= power.max() * 10 ** (-SPEAKING_DB / 10)
+    return float(power[active].mean())
 
 
 # --------------------------------------------------------------------------------------------

@@ -27,6 +27,10 @@ BUNDLED_WEIGHTS = {"s2ag": WEIGHTS_DIR / "s2ag_compact.safetensors",
                    "raw_wave": WEIGHTS_DIR / "s2ag_compact_raw_wave.safetensors"}
 DEFAULT_MODEL = "s2ag"
 DEFAULT_WEIGHTS = BUNDLED_WEIGHTS[DEFAULT_MODEL]
+# A raw-waveform audio encoder hears the level. Measured on the bundled one (model card): with
+# the shared speech 12 dB quieter (speaking at -39 to -30 dBFS) it still follows the onsets,
+# 20 dB quieter (-47 to -38) its wrists slow to a third. Its training speech: -27 to -13.
+QUIET_FOR_RAW_WAVE_DBFS = -40.0
 
 
 @dataclass
@@ -65,6 +69,19 @@ def timed_words(text, wav16k: np.ndarray, line_timings=None) -> list:
         raise S2AGInputError(f"the text's timings start at {words[0].start:.2f} s, after the "
                              f"speech ends ({duration:.2f} s): check that they belong together")
     return [type(w)(w.word.lower(), w.start, w.end) for w in words]
+
+
+def quiet_speech_warning(bundle: ModelBundle, wav16k: np.ndarray) -> str | None:
+    """A warning when the speech is too quiet for weights with a raw-waveform audio encoder
+    (their motion shrinks with the level), else None. MFCC weights hear little of it."""
+    if bundle.config.variant != "no_mfcc":
+        return None
+    level = 10 * np.log10(max(audio.speaking_power(wav16k), 1e-20))
+    if level >= QUIET_FOR_RAW_WAVE_DBFS:
+        return None
+    return (f"the speech is quiet for a raw-wave model ({level:.0f} dBFS while speaking; "
+            f"below {QUIET_FOR_RAW_WAVE_DBFS:.0f} its gestures shrink): raise the recording's "
+            "level in an audio editor, or choose the S2AG model, which hears little of it")
 
 
 def generate(bundle: ModelBundle, request: Request, engine=None, progress=None,

@@ -22,7 +22,7 @@ from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget
                              take_keys, weights)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
-from ..model_runtime.generate import DEFAULT_MODEL, Request, generate
+from ..model_runtime.generate import DEFAULT_MODEL, Request, generate, quiet_speech_warning
 from ..model_runtime.synthesis import Motion, Style
 from ..model_runtime.timing import SAMPLE_RATE
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
@@ -152,6 +152,8 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     speaker = weights.style_index(bundle, c.style)
     speech = c.speech
     warnings = [*speech.warnings, *warnings]
+    if note := quiet_speech_warning(bundle, speech.samples):
+        warnings.append(note)
     track = subtitles.check_against_audio(c.track, speech.duration_s)
     frame = retarget.character_frame(rig.rest(c.obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):

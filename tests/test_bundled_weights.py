@@ -54,3 +54,18 @@ def test_styles_and_variation_change_the_motion(bundle):
                                 engine=engine).dir_vec[0]
     assert np.abs(run(speaker=0, variation=0.0) - run(speaker=5, variation=0.0)).max() > 1e-3
     assert np.abs(run(speaker=0, seed=1) - run(speaker=0, seed=2)).max() > 1e-4
+
+
+def test_quiet_speech_is_flagged_for_the_raw_wave_model_only():
+    """The raw-wave encoder hears the level, so quiet speech gets a warning with that model;
+    the MFCC model hears little of it and gets none. Speech at its own level gets none."""
+    from model_runtime.audio import load_speech
+    from model_runtime.generate import quiet_speech_warning
+
+    wav = load_speech(SPEECH)[0]
+    raw_wave, s2ag = (load_bundle(BUNDLED_WEIGHTS[m]) for m in ("raw_wave", "s2ag"))
+    quiet = wav * 10 ** (-25 / 20)            # 25 dB down
+    note = quiet_speech_warning(raw_wave, quiet)
+    assert note and "dBFS while speaking" in note and "S2AG model" in note
+    assert quiet_speech_warning(raw_wave, wav) is None
+    assert quiet_speech_warning(s2ag, quiet) is None

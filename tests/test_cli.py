@@ -454,6 +454,26 @@ def test_a_cut_off_wav_is_animated_with_a_warning(env, data_dir, tmp_path):
     assert (out / "cut_off.bvh").is_file()
 
 
+def test_quiet_speech_is_animated_with_a_warning_for_the_raw_wave_model(env, data_dir,
+                                                                         tmp_path):
+    installed, profile = env
+    loud = data_dir / LJ / "LJ001-0002.wav"
+    quiet = tmp_path / "quiet.wav"
+    with wave.open(str(loud)) as src, wave.open(str(quiet), "wb") as dst:
+        dst.setparams(src.getparams())
+        samples = np.frombuffer(src.readframes(src.getnframes()), np.int16)
+        dst.writeframes((samples * 10 ** (-25 / 20)).astype(np.int16).tobytes())  # 25 dB down
+    shutil.copy(loud.with_suffix(".txt"), quiet.with_suffix(".txt"))
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--audio", quiet, "--text", quiet.with_suffix(".txt"),
+                   "--out", out, "--outputs", "bvh", "--samples", "1", "--engine", "numpy",
+                   "--model", "raw_wave")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "quiet warning: the speech is quiet for a raw-wave model" in proc.stderr, proc.stderr
+    assert (out / "quiet.bvh").is_file()
+
+
 def test_a_name_near_the_file_system_limit_is_written(env, data_dir, tmp_path):
     """240 characters: the outputs fit (at most 246 bytes), and so must every temporary name
     on the way (the BVH's atomic write, Blender's `<name>.blend@`)."""

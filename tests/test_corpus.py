@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from model_runtime import mfcc
+from model_runtime.audio import speaking_power
 from model_runtime.training.corpus import (bandai, build, compose, gesture_space, pauses, prosody,
                                            recording, speech_sources, tts)
 from model_runtime.training.corpus.store import Corpus
@@ -206,7 +207,7 @@ def test_pauses_are_lengthened_at_the_speech_own_silences(two_sentences):
 
 def test_noise_floor_sits_at_its_level_under_the_speech(two_sentences):
     wav, words, silence_start, silence_end = two_sentences
-    speech = recording.speech_power(wav)
+    speech = speaking_power(wav)
     gap = slice(int(silence_start * 16000) + 1600, int(silence_end * 16000) - 1600)
     assert np.abs(wav[gap]).max() == 0.0           # espeak-ng: digital silence
     for colour in recording.COLOURS:

@@ -14,25 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...audio import speaking_power
 from ...timing import SAMPLE_RATE as SR
 
 SHARE = 0.5                    # of the training utterances that get a floor
 SNR_DB = (15.0, 45.0)          # speech power over floor power, drawn uniformly
 COLOURS = {"white": 0.0, "pink": 1.0, "brown": 2.0}   # power falls as 1 / f^exponent
 LOWEST_HZ = 20.0               # no floor below: a microphone records no DC or drift
-ACTIVE_DB = 30.0               # 20 ms frames within this of the loudest count as speech
-
-
-def speech_power(wav: np.ndarray) -> float:
-    """Mean power of the speech itself: frames within ACTIVE_DB of the loudest, so the
-    pauses do not lower the reference."""
-    k = 320                                    # 20 ms at 16 kHz
-    frames = wav[: len(wav) // k * k].reshape(-1, k)
-    if not len(frames):
-        return float(np.mean(wav ** 2)) if len(wav) else 0.0
-    power = np.mean(frames ** 2, axis=1)
-    active = power >= power.max() * 10 ** (-ACTIVE_DB / 10)
-    return float(power[active].mean())
 
 
 def coloured_noise(n: int, exponent: float, rng) -> np.ndarray:
@@ -49,7 +37,7 @@ def coloured_noise(n: int, exponent: float, rng) -> np.ndarray:
 
 def with_floor(wav: np.ndarray, snr_db: float, colour: str, rng) -> np.ndarray:
     """wav with a noise floor snr_db under its speech, clipped to [-1, 1] as a recorder would."""
-    level = np.sqrt(speech_power(wav) / 10 ** (snr_db / 10))
+    level = np.sqrt(speaking_power(wav) / 10 ** (snr_db / 10))
     noisy = wav + level * coloured_noise(len(wav), COLOURS[colour], rng)
     return np.clip(noisy, -1.0, 1.0).astype(np.float32)
 
