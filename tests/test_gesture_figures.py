@@ -181,9 +181,9 @@ def test_the_expressiveness_control_is_scored_apart_and_scales_the_motion():
     assert args.expressiveness == [2.0, 1.5]
 
 
-# Set from the bundled models' own figures on this subset with a margin: S2AG scores 1.57
-# and 0.36 here, the raw-wave model 1.51 and 0.23; the weights shipped before the speech
-# drove the corpus, which ignored the speech, 0.09 and 1.02.
+# Set from the bundled models' own figures on this subset with a margin: S2AG scores 2.28
+# and 0.16 here (the previous release 1.57 and 0.36), the raw-wave model 1.51 and 0.23; the
+# weights shipped before the speech drove the corpus, which ignored the speech, 0.09 and 1.02.
 REVERSED_OVER_SEED_MIN = 1.0
 PAUSE_OVER_SPEAKING_MAX = 0.6
 
