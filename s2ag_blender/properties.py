@@ -136,8 +136,8 @@ class S2AG_Settings(bpy.types.PropertyGroup):
         name="Model", default='s2ag',
         items=(('s2ag', "S2AG", "The paper's model (MFCC audio encoder)"),
                ('raw_wave', "S2AG Raw Wave", "The paper's w/o-MFCC ablation (a raw-waveform "
-                "audio encoder): follows the speech's loudness more closely and moves more, "
-                "but little on quiet recordings")),
+                "audio encoder): follows the speech's loudness more closely, but moves little "
+                "on quiet recordings")),
         description="The bundled model, used when no Weights file is chosen")
     weights_path: StringProperty(name="Weights", subtype='FILE_PATH',
                                  description="A .safetensors weights file or the authors' "
