@@ -26,6 +26,9 @@ ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 BUNDLED_WEIGHTS = {"s2ag": WEIGHTS_DIR / "s2ag_compact.safetensors",
                    "raw_wave": WEIGHTS_DIR / "s2ag_compact_raw_wave.safetensors"}
 DEFAULT_MODEL = "s2ag"
+# The bundled weights' default style (styles.default_style: d2-hdrC/normal), the panel's
+# default; a test checks it against the weights.
+BUNDLED_DEFAULT_STYLE = 20
 DEFAULT_WEIGHTS = BUNDLED_WEIGHTS[DEFAULT_MODEL]
 # A raw-waveform audio encoder hears the level. Measured on the bundled one (model card): with
 # the shared speech 12 dB quieter (speaking at -39 to -30 dBFS) it still follows the onsets,

@@ -101,14 +101,15 @@ def plan_windows(n_samples: int, sr: int = SAMPLE_RATE,
 
 @dataclass
 class Style:
-    """Which style to sample: a speaker id, or a point z in the 16-d style space.
+    """Which style to sample: a speaker id (or one per sample, to set styles side by side),
+    or a point z in the 16-d style space.
 
     `variation` scales the sampling noise (0 gives the style's mean, or exactly the
     point z; around a point the noise has unit spread before scaling); the same
     `seed` gives the same motion, and sample i is the same whatever K is.
     """
 
-    speaker: int = 0
+    speaker: int | tuple = 0
     z: np.ndarray | None = None
     variation: float = 1.0
     seed: int = 0
@@ -219,10 +220,15 @@ def _style_distribution(engine, style: Style, n_samples: int):
             raise S2AGInputError("a style point must be 16 finite numbers")
         return np.broadcast_to(z, (n_samples, 16)), np.zeros((n_samples, 16), np.float32)
     n_speakers = engine.cfg.n_speakers
-    if not 0 <= int(style.speaker) < n_speakers:
-        raise S2AGInputError(f"speaker style {style.speaker} does not exist; these weights have "
-                             f"styles 0 to {n_speakers - 1}")
-    mu, log_var = engine.style(np.full(n_samples, int(style.speaker)))
+    ids = [int(s) for s in np.ravel(style.speaker)]   # one style, or one per sample
+    if len(ids) not in (1, n_samples):
+        raise S2AGInputError(f"give one speaker style or one for each of the {n_samples} "
+                             f"samples; got {len(ids)}")
+    for s in ids:
+        if not 0 <= s < n_speakers:
+            raise S2AGInputError(f"speaker style {s} does not exist; these weights have "
+                                 f"styles 0 to {n_speakers - 1}")
+    mu, log_var = engine.style(np.array(ids * (n_samples // len(ids)), np.int64))
     return mu, log_var
 
 

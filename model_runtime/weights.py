@@ -28,6 +28,7 @@ import numpy as np
 from .config import ModelConfig, expected_shapes, tcn_aliases
 from .atomic_file import write_atomically
 from .errors import S2AGInputError, listed
+from . import styles
 
 FORMAT_NAME = "s2ag-weights"
 FORMAT_VERSION = 1
@@ -66,18 +67,10 @@ class ModelBundle:
 # --------------------------------------------------------------------------- checks
 
 def style_index(bundle: ModelBundle, style=None) -> int:
-    """A speaker style of the weights by index (an int or its digits) or by name; None is the
-    first. Anything else is an error that lists the styles there are: never a silent default."""
-    names = list(bundle.speakers)
-    if style is None:
-        return 0
-    text = str(style).strip()
-    if text.isdigit() and int(text) < len(names):
-        return int(text)
-    if text in names:
-        return names.index(text)
-    raise S2AGInputError(f"the weights have no style '{text}'; they have: {', '.join(names)} "
-                         f"(or an index 0-{len(names) - 1})")
+    """A speaker style of the weights by index, label, display name or style word
+    (`styles.style_index`); None is the default, a neutral style. Anything else is an error
+    that lists the styles there are: never a silent default."""
+    return styles.style_index(bundle.speakers, style)
 
 
 def _is_count_key(key: str) -> bool:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import bpy
 
-from ..model_runtime import batch, bvh, subtitles, take_keys, weights
+from ..model_runtime import batch, bvh, styles, subtitles, take_keys, weights
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import BUNDLED_WEIGHTS, DEFAULT_MODEL
@@ -88,18 +88,25 @@ def build_parser() -> argparse.ArgumentParser:
                           "--demo: all)")
     out.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     out.add_argument("--resolution", default="480x270", help="MP4 size WxH (default 480x270)")
-    out.add_argument("--side-by-side", type=int, default=1, metavar="N",
+    out.add_argument("--side-by-side", type=int, default=None, metavar="N",
                      help="lay the first N style samples side by side in the MP4 (default 1)")
+    out.add_argument("--side-by-side-styles", metavar="LIST",
+                     help="one take of each of these styles (comma-separated, as --style takes "
+                     "them, e.g. angry,happy,sad) side by side in the MP4, each labelled with "
+                     "its name; the takes are written to the other outputs too, --sample picks "
+                     "the one the rig plays. Needs mp4 in --outputs")
     out.add_argument("--fps", type=float, help="scene frame rate for keys and video, e.g. 24, "
                      "30, 23.976 (default: the .blend's, or 24)")
     sty = ap.add_argument_group("style")
-    sty.add_argument("--style", help="a speaker style stored in the weights, by name or index "
-                     "(default: the first; --list-styles lists them)")
+    sty.add_argument("--style", help="a style stored in the weights, by index, name "
+                     "(\"Angry (performer B)\"), label (d1-hdrB/angry) or style word (angry; "
+                     "one several performers share means the default's, else name one); "
+                     "default: a neutral style; --list-styles lists them")
     sty.add_argument("--list-styles", action="store_true",
-                     help="print the weights' styles (with the file, its licence and the "
-                     "count) and exit")
-    sty.add_argument("--samples", type=int, default=8, help="style samples made in one pass, "
-                     "each a take (action) on the rig (default 8)")
+                     help="print the weights' styles, their names and labels, the default, "
+                     "the file, its licence and the count, and exit")
+    sty.add_argument("--samples", type=int, default=None, help="style samples made in one "
+                     "pass, each a take (action) on the rig (default 8)")
     sty.add_argument("--sample", type=int, default=0, help="the take the rig plays and the "
                      "BVH/MP4 show (default 0)")
     sty.add_argument("--seed", type=int, default=0, help="random seed (same seed, same takes)")
@@ -146,6 +153,7 @@ class Options:
     resolution: tuple
     fps: tuple | None
     shaping: take_keys.Shaping
+    styles: list = field(default_factory=list)   # --side-by-side-styles, as indices
 
 
 def _fps(value: float | None):
@@ -206,9 +214,10 @@ def check_options(args) -> Options:
     if args.out is None:
         raise UsageError("--out is required: the folder the outputs go to")
     out_dir = batch.check_output_folder(args.out)
+    _check_side_by_side_styles(args, kinds)
     if not 1 <= args.samples <= MAX_SAMPLES:
         raise UsageError(f"--samples must be 1-{MAX_SAMPLES}; got {args.samples}")
-    if not 0 <= args.sample < args.samples:
+    if args.side_by_side_styles is None and not 0 <= args.sample < args.samples:
         raise UsageError(f"--sample must be 0-{args.samples - 1} (one of the --samples takes)")
     if not 1 <= args.side_by_side <= args.samples:
         raise UsageError(f"--side-by-side must be 1-{args.samples} (at most --samples)")
@@ -242,11 +251,40 @@ def check_options(args) -> Options:
         _key, bundle = weights_cache.bundle_for(_weights_file(args))
     except S2AGInputError as exc:
         raise UsageError(f"--weights: {exc}" if args.weights else str(exc)) from None
-    weights.style_index(bundle, args.style)
+    try:
+        weights.style_index(bundle, args.style)
+        chosen = (styles.style_indices(bundle.speakers, args.side_by_side_styles)
+                  if args.side_by_side_styles is not None else [])
+    except S2AGInputError as exc:
+        flag = "--side-by-side-styles" if args.side_by_side_styles is not None else "--style"
+        raise UsageError(f"{flag}: {exc}") from None
+    if len(chosen) > MAX_SAMPLES:
+        raise UsageError(f"--side-by-side-styles lists {len(chosen)} styles; at most "
+                         f"{MAX_SAMPLES} fit in one preview: list fewer")
+    if chosen and not 0 <= args.sample < len(chosen):
+        raise UsageError(f"--sample must be 0-{len(chosen) - 1}: one of the "
+                         f"{len(chosen)} --side-by-side-styles takes")
     # Never overwrite what we read: the .blend, the seed, the weights, the manifest, speech.
     plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite,
                               inputs=(args.blend, args.seed_bvh, args.weights, args.manifest))
-    return Options(args, pairs, kinds, out_dir, plan, resolution, fps, shaping)
+    return Options(args, pairs, kinds, out_dir, plan, resolution, fps, shaping, chosen)
+
+
+def _check_side_by_side_styles(args, kinds) -> None:
+    """--side-by-side-styles against the options it cannot go with; fills in the defaults of
+    --samples and --side-by-side."""
+    if args.side_by_side_styles is not None:
+        clash = [flag for flag, value in (("--side-by-side", args.side_by_side),
+                                          ("--samples", args.samples), ("--style", args.style))
+                 if value is not None]
+        if clash:
+            raise UsageError(f"--side-by-side-styles makes one take per listed style: leave "
+                             f"out {' and '.join(clash)}")
+        if "mp4" not in kinds:
+            raise UsageError("--side-by-side-styles lays the styles side by side in the MP4 "
+                             "preview: add mp4 to --outputs")
+    args.samples = 8 if args.samples is None else args.samples
+    args.side_by_side = 1 if args.side_by_side is None else args.side_by_side
 
 
 # --------------------------------------------------------------------------- one pair
@@ -327,7 +365,8 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
         obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
         weights_path=str(a.weights.resolve()) if a.weights else "",
         model=a.model or DEFAULT_MODEL, engine=a.engine,
-        style=a.style, n_samples=a.samples, seed=a.seed, variation=a.variation,
+        style=a.style, styles=tuple(opts.styles), n_samples=a.samples, seed=a.seed,
+        variation=a.variation,
         shaping=opts.shaping,
         seed_bvh=(str(a.seed_bvh.resolve()), a.seed_bvh_frame) if a.seed_bvh else None,
         chosen_sample=a.sample)
@@ -449,7 +488,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
                                             check_existing=False)
         if "mp4" in partials:
             preview.stage(scene, obj, job.mapping, written, (first, last), opts.resolution,
-                          side_by_side=a.side_by_side)
+                          side_by_side=len(opts.styles) or a.side_by_side,
+                          labels=_style_names(job.bundle, opts.styles) or None)
             n = last - first + 1
             t0 = time.perf_counter()
             with _signals_end_render(lambda: (batch.remove_folder(folder), abort())):
@@ -462,7 +502,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     finally:
         batch.remove_folder(folder)
     info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
-            "style": job.style_name,
+            "style": ", ".join(_style_names(job.bundle, opts.styles or job.take_styles[:1])),
             "outputs": {k: str(p) for k, p in finals.items()}}
     if "mp4" in partials:
         info["render_fps"] = (last - first + 1) / render_s
@@ -495,6 +535,11 @@ def _weights_file(args) -> Path:
                                       args.model or DEFAULT_MODEL)
 
 
+def _style_names(bundle, indices) -> list[str]:
+    names = styles.display_names(bundle.speakers)
+    return [names[i] for i in indices]
+
+
 def _list_styles(args) -> int:
     """The styles --style accepts, by index and name, under the weights' name and licence."""
     try:
@@ -506,8 +551,16 @@ def _list_styles(args) -> int:
     licence = bundle.provenance.get("licence", "not stated in the file")
     try:
         print(f"{path.name}: {len(bundle.speakers)} styles; licence: {licence}")
-        for i, name in enumerate(bundle.speakers):
-            print(f"  {i:3d}  {name}")
+        names, default = styles.display_names(bundle.speakers), styles.default_style(
+            bundle.speakers)
+        width = max(map(len, names), default=0)
+        for i, (name, label) in enumerate(zip(names, bundle.speakers)):
+            mark = "  (default)" if i == default else ""
+            print(f"  {i:3d}  {name:{width}s}  {label}{mark}")
+        if names != list(bundle.speakers):
+            print("Performers are groups inferred from the capture files (the dataset names "
+                  "none). --style and --side-by-side-styles take an index, a name, a label or "
+                  "a style word.")
         sys.stdout.flush()
     except BrokenPipeError:   # piped into `head`: the reader has what it wanted
         pass

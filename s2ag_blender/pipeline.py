@@ -46,6 +46,7 @@ class Job:
     nla: bool
     chosen_sample: int
     style_name: str = ""
+    take_styles: tuple = ()        # each take's style, an index into bundle.speakers
     warnings: list = field(default_factory=list)
     detected_mapping: dict | None = None   # stored in the panel when the run succeeds
 
@@ -62,7 +63,8 @@ class Choices:
     weights_path: str = ""         # "" : the bundled `model`
     model: str = DEFAULT_MODEL     # a key of generate.BUNDLED_WEIGHTS
     engine: str = "auto"
-    style: object = None           # a style of the weights by index or name; None: the first
+    style: object = None           # a style of the weights by index or name; None: the default
+    styles: tuple = ()             # several styles, one take each (then n_samples is unused)
     n_samples: int = 8
     seed: int = 0
     variation: float = 1.0
@@ -149,7 +151,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     mapping, warnings, detected = _mapping(c.obj, scene.s2ag)
     key, bundle = weights_cache.bundle_for(weights_cache.weights_file(c.weights_path, c.model))
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
-    speaker = weights.style_index(bundle, c.style)
+    speakers = [weights.style_index(bundle, x) for x in (c.styles or [c.style])]
     speech = c.speech
     warnings = [*speech.warnings, *warnings]
     if note := quiet_speech_warning(bundle, speech.samples):
@@ -163,23 +165,27 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     probed, base = _probe_at(scene, c.obj, mapping, speech.start_frame)
     seed = None if c.seed_bvh is None else bvh.seed_pose_from_bvh(*c.seed_bvh,
                                                                   bundle.mean_dir_vec)
-    k = c.n_samples
+    k = len(speakers) if c.styles else c.n_samples
     rate = audio_source.scene_fps(scene)
     need = memory_budget.estimate(speech.duration_s, rate, k,
                                   len({b for b in mapping.values() if b}), saving)
     if note := memory_budget.check(need, speech.duration_s, rate, k):
         warnings = [*warnings, note]
-    style = Style(speaker=speaker, variation=c.variation, seed=c.seed)
+    style = Style(speaker=tuple(speakers) if c.styles else speakers[0], variation=c.variation,
+                  seed=c.seed)
     request = Request(speech=speech.samples, sample_rate=SAMPLE_RATE, n_samples=k, style=style,
                       seed_pose=seed, **track.request_fields())
-    style_name = bundle.speakers[speaker]
+    take_styles = tuple(speakers) * (k // len(speakers))
+    labels = [bundle.speakers[s] for s in take_styles]
+    style_name = ", ".join(labels) if c.styles else labels[0]
     return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=c.engine,
                obj_name=c.obj.name, probed=probed, mapping=mapping, frame=frame,
                base_quats=base, frame_start=speech.start_frame,
                fps=(scene.render.fps, scene.render.fps_base),
-               take_names=[take_name(speech.name, style_name, i) for i in range(k)],
+               take_names=[take_name(speech.name, labels[i], i) for i in range(k)],
                shaping=c.shaping, nla=c.nla, chosen_sample=min(c.chosen_sample, k - 1),
-               style_name=style_name, warnings=warnings, detected_mapping=detected)
+               style_name=style_name, take_styles=take_styles, warnings=warnings,
+               detected_mapping=detected)
 
 
 def run(job: Job, progress=None, cancelled=None) -> Motion | None:

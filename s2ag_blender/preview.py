@@ -18,6 +18,8 @@ from . import keyframes, mannequin, rig
 CAMERA_NAME = "S2AG Preview Camera"
 MARGIN = 1.12          # room around the motion's extent
 FRAME_SAMPLES = 24     # frames sampled to measure how far the arms reach
+CHAR_WIDTH = 0.6       # Blender's default font: a character's mean width, in font sizes
+LINE_SPACING = 1.2     # and the distance between two lines of a label
 
 
 def _upper_body_bones(obj, mapping) -> list[str]:
@@ -103,15 +105,19 @@ def _duplicate(obj, action, offset: Vector, collection):
     return twin
 
 
-def _label_takes(scene, n: int, x0: float, width: float, size: float, bottom: float,
+def _label_takes(scene, texts: list, x0: float, width: float, size: float, bottom: float,
                  front: float, axes) -> None:
-    """"take i" under each figure, on the image's bottom edge, facing the camera."""
+    """Each figure's label ("take i", or its style's name) under it, on the image's bottom
+    edge, facing the camera; a long one is made smaller to keep within its figure's width."""
     left, up, back = (Vector(a.tolist()) for a in axes)
     facing = Matrix((tuple(left), tuple(up), tuple(-back))).transposed().to_4x4()
-    for i in range(n):
+    longest = max(len(line) for text in texts for line in text.split("\n"))
+    size = min(size, 0.95 * width / (CHAR_WIDTH * longest))
+    for i, text in enumerate(texts):
         curve = bpy.data.curves.new(f"S2AG preview take {i}", 'FONT')
-        curve.body = f"take {i}"
+        curve.body = text
         curve.align_x = 'CENTER'
+        curve.align_y = 'BOTTOM_BASELINE'   # the last line on the edge, the others above it
         curve.size = size
         amber = bpy.data.materials.new(curve.name)   # on the dark backdrop: readable
         amber.diffuse_color = (1.0, 0.8, 0.2, 1.0)
@@ -123,9 +129,10 @@ def _label_takes(scene, n: int, x0: float, width: float, size: float, bottom: fl
 
 
 def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
-          side_by_side: int = 1):
+          side_by_side: int = 1, labels: list | None = None):
     """Set the scene up to render the preview: copies of the rig for extra takes, a camera
-    framing them all, Workbench and video settings. Returns the camera object."""
+    framing them all, Workbench and video settings. Returns the camera object. `labels`: the
+    side-by-side figures' labels (default "take 0", "take 1", ...)."""
     first, last = frame_range
     frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
     left, back, up = (Vector(frame[:, i]) for i in range(3))
@@ -148,9 +155,12 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     proj = pts @ axes.T
     lo, hi = proj.min(axis=0), proj.max(axis=0)
     label = 0.0
+    # A name's parenthesis ("Angry (performer B)") goes on a second line: larger letters.
+    texts = [t.replace(" (", "\n(") for t in labels or []][:len(rigs)] or [
+        f"take {i}" for i in range(len(rigs))]
     if len(rigs) > 1:   # room for the labels, readable at the row's width
         label = max(0.07 * float(hi[1] - lo[1]), 0.035 * float(hi[0] - lo[0]))
-        lo[1] -= 1.8 * label
+        lo[1] -= (1.8 + LINE_SPACING * max(t.count("\n") for t in texts)) * label
     centre = Vector((((lo + hi) / 2) @ axes).tolist())
     extent_x, extent_y, depth = (float(v) for v in hi - lo)
 
@@ -175,7 +185,7 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     if label:
         half_height = cam_data.ortho_scale / 2 / max(aspect, 1.0)
         x0 = span @ axes[0]
-        _label_takes(scene, len(rigs), float(x0.min() + x0.max()) / 2, width, label,
+        _label_takes(scene, texts, float(x0.min() + x0.max()) / 2, width, label,
                      float((lo[1] + hi[1]) / 2) - half_height, float(lo[2]), axes)
 
     render = scene.render

@@ -12,6 +12,8 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
+from ..model_runtime import styles
+from ..model_runtime.generate import BUNDLED_DEFAULT_STYLE
 from ..model_runtime.subtitles import described_formats
 from ..model_runtime.synthesis import MAX_SAMPLES
 from ..model_runtime.take_keys import MAX_BLEND_S
@@ -21,16 +23,27 @@ from . import takes, weights_cache
 # Blender keeps no reference to the strings an items callback returns: without this list
 # the picker shows garbage once Python frees them.
 _style_items_alive: list = []
+INFERRED = (" (the performers are groups inferred from the capture files; the dataset names "
+            "none)")
 
 
 def _style_items(settings, _context):
-    names = weights_cache.speaker_names(bpy.path.abspath(settings.weights_path)
-                                        if settings.weights_path else "", settings.model)
-    if names:
-        items = [(str(i), name, f"Speaker style {i} stored in the weights")
-                 for i, name in enumerate(names)]
+    """The weights' styles by their display names. The identifier is the style's index and
+    the stored value too (as in files saved before), except that weights with fewer styles
+    than BUNDLED_DEFAULT_STYLE + 1 give that value, the property's default, to their own
+    default style: an unset choice is always a neutral style of the weights at hand."""
+    labels = weights_cache.speaker_names(bpy.path.abspath(settings.weights_path)
+                                         if settings.weights_path else "", settings.model)
+    if labels:
+        values = list(range(len(labels)))
+        if len(labels) <= BUNDLED_DEFAULT_STYLE:
+            values[styles.default_style(labels)] = BUNDLED_DEFAULT_STYLE
+        items = [(str(i), name, f"Style {i} of the weights, {label}"
+                  + (INFERRED if name != label else ""), values[i])
+                 for i, (name, label) in enumerate(zip(styles.display_names(labels), labels))]
     else:
-        items = [("0", "Style 0", "The styles are listed once the weights can be read")]
+        items = [("0", "Style 0", "The styles are listed once the weights can be read",
+                  BUNDLED_DEFAULT_STYLE)]
     _style_items_alive[:] = items
     return _style_items_alive
 
@@ -105,8 +118,8 @@ class S2AG_Settings(bpy.types.PropertyGroup):
     variation: FloatProperty(name="Variation", default=1.0, min=0.0, soft_max=2.0,
                              description="How far the takes stray from the style "
                              "(0: the style's mean)")
-    style: EnumProperty(name="Style", items=_style_items,
-                        description="A speaker style stored in the weights")
+    style: EnumProperty(name="Style", items=_style_items, default=BUNDLED_DEFAULT_STYLE,
+                        description="A style stored in the weights (default: a neutral one)")
     expressiveness: FloatProperty(name="Expressiveness", default=1.0, min=0.0, soft_max=2.0,
                                   description="Scales the motion around the mean pose "
                                   "(1: as generated)")

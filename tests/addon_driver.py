@@ -323,7 +323,7 @@ def panel_draws(bpy, r):
     out["list_row"] = calls
     r["panel"] = out
     properties = importlib.import_module(f"{MODULE}.s2ag_blender.properties")
-    r["style_items"] = [name for _, name, _ in properties._style_items(settings, bpy.context)]
+    r["style_items"] = [item[1] for item in properties._style_items(settings, bpy.context)]
     r["job_state"] = [round(state.progress, 3), state.status]
 
 

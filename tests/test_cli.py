@@ -21,7 +21,7 @@ import pytest
 from addon_support import build_zip, run_driver
 from cli_support import HERE, gray_frames, install, probe, profile_env, run_cli, start_cli
 
-from model_runtime import bvh, skeleton
+from model_runtime import bvh, skeleton, styles
 from model_runtime.generate import DEFAULT_WEIGHTS
 from model_runtime.training.evaluation import gesture_figures
 from model_runtime.weights import load_bundle
@@ -29,6 +29,7 @@ from model_runtime.weights import load_bundle
 LJ = "speech/ljspeech"
 OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--blend", "--rig",
            "--out", "--outputs", "--overwrite", "--resolution", "--side-by-side", "--fps",
+           "--side-by-side-styles",
            "--style", "--samples", "--sample", "--seed", "--variation", "--expressiveness",
            "--mirror", "--seed-bvh", "--seed-bvh-frame", "--model", "--weights", "--engine", "--verbose",
            "--list-styles", "--start-from", "--blend-in", "--return-to-start", "--blend-out")
@@ -85,8 +86,16 @@ def test_list_styles_names_the_weights_licence_and_every_style(env):
     bundle = load_bundle(DEFAULT_WEIGHTS)
     assert lines[0] == (f"s2ag_compact.safetensors: {len(bundle.speakers)} styles; licence: "
                         f"{bundle.provenance['licence']}")
-    assert [ln.split(None, 1) for ln in lines[1:]] == [[str(i), n] for i, n in
-                                                      enumerate(bundle.speakers)]
+    rows = lines[1:1 + len(bundle.speakers)]
+    # index, display name, raw label; the default marked
+    names = styles.display_names(bundle.speakers)
+    assert [r.split()[0] for r in rows] == [str(i) for i in range(len(names))]
+    for row, name, label in zip(rows, names, bundle.speakers):
+        assert f"  {name}  " in row and label in row, row
+    assert "Angry (performer B)" in names and "d1-hdrB/angry" in bundle.speakers
+    marked = [r for r in rows if r.endswith("(default)")]
+    assert len(marked) == 1 and "Normal (performer 2C)" in marked[0], marked
+    assert "inferred" in lines[-1]
     proc = run_cli(installed, profile, "--list-styles", "--model", "raw_wave")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("s2ag_compact_raw_wave.safetensors: ")
@@ -208,6 +217,26 @@ def test_side_by_side_preview_shows_several_takes(env, data_dir, tmp_path):
     for i in range(3):
         third = labels[:, i * 106:(i + 1) * 106].astype(np.float64)
         assert third.max() - np.median(third) > 80, (i, third.max(), np.median(third))
+    # One take per named style on the same speech, each labelled with its style's name.
+    out = tmp_path / "styles"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),
+                   "--out", out, "--outputs", "mp4,bvh", "--side-by-side-styles",
+                   "angry,Sad (performer B),d2-hdrC/normal", "--resolution", "320x180",
+                   "--fps", "24", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert ("3 takes of style Angry (performer B), Sad (performer B), Normal (performer 2C),"
+            in proc.stderr), proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.bvh", "LJ001-0002.mp4"]
+    frames = gray_frames(out / "LJ001-0002.mp4", 192, 36).astype(np.float64)
+    moving = np.abs(np.diff(frames, axis=0)).mean(axis=0)
+    assert min(moving[:, i * 64:(i + 1) * 64].mean() for i in range(3)) > 0.1
+    # two lines of label under each figure ("Angry" over "(performer B)"), bright
+    labels = gray_frames(out / "LJ001-0002.mp4", 320, 180)[10, 130:].astype(np.float64)
+    for i in range(3):
+        third = labels[:, i * 106:(i + 1) * 106]
+        rows = np.flatnonzero((third - np.median(third) > 80).any(axis=1))
+        assert len(rows) and rows.max() - rows.min() > 12, (i, rows)
 
 
 def _two_pairs(data_dir, folder):
@@ -264,7 +293,19 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
         (["--out", out], "already holds LJ001-0002.blend"),
         (["--out", out, "--no-such-option"], "unrecognized arguments: --no-such-option"),
         (["--out", out, "--outputs", "blend,gif"], "--outputs"),
-        (["--out", out, "--style", "nobody"], "the weights have no style 'nobody'"),
+        (["--out", out, "--style", "nobody"], "--style: the weights have no style 'nobody'; "
+         "they have: Active (performer A), Childish (performer A)"),
+        (["--out", out, "--style", "active"], "played by several performers: Active "
+         "(performer A), Active (performer 2A); give one of these names"),
+        (["--out", out, "--outputs", "mp4", "--side-by-side-styles", "angry,nobody"],
+         "--side-by-side-styles: the weights have no style 'nobody'; they have: Active"),
+        (["--out", out, "--outputs", "mp4", "--side-by-side-styles", "angry,d1-hdrB/angry"],
+         "names Angry (performer B) more than once"),
+        (["--out", out, "--outputs", "mp4", "--side-by-side-styles", "angry,sad",
+          "--side-by-side", "2"], "one take per listed style: leave out --side-by-side"),
+        (["--out", out, "--side-by-side-styles", "angry,sad"], "add mp4 to --outputs"),
+        (["--out", out, "--outputs", "mp4", "--side-by-side-styles", "angry,sad",
+          "--sample", "2"], "--sample must be 0-1"),
         (["--out", out, "--over"], "unrecognized arguments: --over"),   # no abbreviations
         (["--out", out, "--rig", "Armature"], "--rig names an armature in --blend"),
         (["--out", out, "--fps", "0.3"], "--fps must be a frame rate from 1"),
@@ -290,11 +331,11 @@ def test_bad_inputs_exit_2_and_write_nothing(env, data_dir, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
     assert mine.read_bytes() == b"the user's own file"   # never overwritten silently
     # --overwrite replaces it, through a partial file.
-    style = load_bundle(DEFAULT_WEIGHTS).speakers[1]
     proc = run_cli(installed, profile, "--audio", audio, "--text", text, "--out", out,
-                   "--overwrite", "--samples", "1", "--engine", "numpy", "--style", style)
+                   "--overwrite", "--samples", "1", "--engine", "numpy",
+                   "--style", "childish (Performer A)")   # by its name, any case
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert f"1 takes of style {style}" in proc.stderr
+    assert "1 takes of style Childish (performer A)," in proc.stderr
     assert mine.read_bytes() != b"the user's own file" and mine.stat().st_size > 10_000
     assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
 
