@@ -104,29 +104,38 @@ def test_anchors_put_peaks_on_strokes_with_speeds_in_bounds():
         assert compose.MIN_SPEED <= (s1 - s0) / (t1 - t0) <= compose.MAX_SPEED
     hit = [p for p in peaks if np.min(np.abs(at[p] - strokes)) < 1e-9]
     assert len(hit) >= 4
-    # inside a silent stretch the source barely advances: a hold
-    inside = np.diff(at)[41:49]
-    assert inside.max() < 0.5 * np.diff(at)[:40].mean()
-    # the pacing is on time: the step into frame t follows rate[t] (a one-frame lag halves
-    # the coupling of wrist speed to the syllable-rate onsets)
-    assert np.diff(at)[38] > 2 * np.diff(at)[39] and np.diff(at)[48] < 0.5 * np.diff(at)[49]
+    # inside a silent stretch of a unit the source advances at PAUSE_RATE of the speech's
+    # pace (the hands keep gesturing, slower), on time: the step into frame t follows rate[t]
+    step = np.diff(at)   # step[t - 1] is the step into frame t
+    seg = next((a, b) for a, b in zip(chain[:-1], chain[1:]) if a[0] < 40 <= b[0])
+    assert step[39] == pytest.approx(compose.PAUSE_RATE * step[38], rel=1e-6) or seg[0][0] >= 39
+    seg = next((a, b) for a, b in zip(chain[:-1], chain[1:]) if a[0] < 50 <= b[0])
+    assert step[49] == pytest.approx(step[48] / compose.PAUSE_RATE, rel=1e-6) or seg[0][0] >= 49
 
 
-def test_gesture_space_keeps_arms_whole_and_in_front(data_dir):
+def test_gesture_space_keeps_the_captured_size_where_a_speaker_reaches(data_dir):
     clips = bandai.load_npz_clips(data_dir / "motion" / "bandai_upper10_15fps.npz")
-    raise_clip = next(c for c in clips if c.content == "raise-up-both-hands")
-    src = raise_clip.positions
-    out = gesture_space.into_gesture_space(src, gesture_space.source_rest(src))
+    src = next(c for c in clips if c.content == "raise-up-both-hands").positions
+    sw = gesture_space.shoulder_width(src)
+    centre = gesture_space.style_centre(sw, np.zeros((2, 3)))
+    out = gesture_space.into_gesture_space(src, gesture_space.clip_centre(src), centre)
     for s, e, w, _ in gesture_space.ARMS:
         for a, b in ((s, e), (e, w)):
             length = np.linalg.norm(out[:, b] - out[:, a], axis=-1)
             assert np.ptp(length) < 1e-4
-    # the captured hands go over the head; moved, they stay below the shoulders and in front
+    # the captured hands go over the head; moved, they stay under it and in front
     assert (src[:, [6, 9], 1] < src[:, [3], 1]).any()
-    assert (out[:, [6, 9], 1] > out[:, [4, 7], 1] - 0.02).all()
-    assert (out[:, [6, 9], 2] > 0.05).all()
-    # and still move when the captured ones do: the raise is a stroke, not a freeze
-    assert np.ptp(out[:, 9, 1]) > 0.1
+    assert (out[:, [6, 9], 1] > out[:, [3], 1]).all()
+    assert (out[:, [6, 9], 2] - out[:, [4, 7], 2] > gesture_space.BEHIND - 1e-6).all()
+    # centred on the TED mean pose: the hands apart about 1.5 shoulder widths, not together
+    apart = np.linalg.norm(out[:, 6] - out[:, 9], axis=-1).mean() / sw
+    assert 1.2 < apart < 2.2
+    # the raise keeps most of its captured height above the clip's centre (only the head
+    # top limits it), where the old gesture space kept 0.4 of it
+    rise = lambda p: np.percentile(p[:, 9, 1] - p[:, 7, 1], 5)   # noqa: E731 (y is down)
+    mean = lambda p: (p[:, 9, 1] - p[:, 7, 1]).mean()             # noqa: E731
+    assert mean(out) - rise(out) > 0.6 * min(mean(src) - rise(src),
+                                             mean(out) - (out[:, 3, 1] - out[:, 7, 1]).mean())
 
 
 @pytest.fixture(scope="module")
@@ -137,35 +146,34 @@ def unit_pool(data_dir):
 
 @pytest.fixture(scope="module")
 def two_sentences():
-    """Two spoken sentences with two seconds of digital silence between them."""
+    """Two spoken sentences with a long silence (3.5 s of digital silence) between them."""
     voice = tts.Voice("en-us", "m2", rate=190)
     a = tts.synthesize("We did it, the bridge is finally open for everyone!", voice)
     b = tts.synthesize("Tomorrow we will walk across it together.", voice)
-    gap = np.zeros(32000, np.float32)
+    gap = np.zeros(56000, np.float32)
     wav = np.concatenate([a.wav16k, gap, b.wav16k])
     shift = (len(a.wav16k) + len(gap)) / 16000
     words = list(a.words) + [type(w)(w.word, w.start + shift, w.end + shift) for w in b.words]
     return wav, words, len(a.wav16k) / 16000, shift
 
 
-def test_composition_rests_in_silence_and_gestures_in_speech(unit_pool, two_sentences):
+def test_composition_settles_in_a_long_silence_and_gestures_in_speech(unit_pool, two_sentences):
     wav, words, silence_start, silence_end = two_sentences
     sp = prosody.speech_prosody(wav, words)
     c = compose.compose(sp, 0.6, unit_pool, np.random.default_rng(1))
     speed = prosody.wrist_speed(c.positions)
     t = np.arange(len(speed)) / 15
     last_word = max(w.end for w in words if w.start < silence_start)
-    pause = (t > last_word + 0.5) & (t < silence_end - 0.4)
+    pause = (t > last_word + 1.0) & (t < silence_end - 0.4)
     speaking = (t > 0.5) & (t < last_word)
     assert pause.sum() > 10
     assert speed[pause].mean() < 0.1 * speed[speaking].mean()
     assert speed[pause][4:].max() < 1e-6           # then the hands hold still at rest
-    assert 0.1 < c.rest_share < 0.6
+    assert 0.1 < c.rest_share < 0.7
     w = c.positions[:, [6, 9]]
     assert (w[..., 1] > c.positions[:, [3], 1]).all()          # never above the head
-    inside = ((w[..., 1] >= c.positions[:, [1], 1]) & (w[..., 1] <= 0.2)
-              & (np.abs(w[..., 0]) <= 0.45)).any(-1)
-    assert inside.mean() > 0.9
+    sw = gesture_space.shoulder_width(c.positions)
+    assert np.linalg.norm(w[:, 0] - w[:, 1], axis=-1).mean() > 1.1 * sw   # hands apart
     # the same draw on the same speech is the same motion; the speech reversed is not
     again = compose.compose(sp, 0.6, unit_pool, np.random.default_rng(1))
     np.testing.assert_array_equal(again.positions, c.positions)

@@ -99,10 +99,24 @@ def test_wrist_speeds_are_the_joints_speeds():
     np.testing.assert_allclose(got, want, atol=1e-5)
 
 
+def test_wrist_spreads_are_the_wrists_distance_from_their_window_mean():
+    torch = pytest.importorskip("torch")
+    from model_runtime.skeleton import dir_vec_to_pose
+    from model_runtime.training.step import wrist_spreads
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(2, 6, 9, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    got = wrist_spreads(torch.from_numpy((d - 0.3).reshape(2, 6, 27))).numpy()
+    joints = dir_vec_to_pose(d.reshape(2, 6, 27).astype(np.float32))[..., (6, 9), :]
+    want = np.linalg.norm(joints - joints.mean(axis=1, keepdims=True), axis=-1).mean(axis=1)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
 @pytest.mark.parametrize("flag, weight, loss, arg", [
     ("--seed-follow", "4", "seed_huber", "seed_follow"),   # the seed frames' Huber
     ("--speed-match", "4", "speed", "speed_match"),        # the wrists' speed per frame
     ("--speed-level", "8", "speed_level", "speed_level"),  # each window's mean wrist speed
+    ("--spread-level", "8", "spread_level", "spread_level"),  # each window's wrist spread
 ])
 def test_an_extra_loss_term_is_in_the_loss_and_falls(corpus_dir, tmp_path, flag, weight,
                                                       loss, arg):
@@ -126,7 +140,7 @@ def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
     _run(corpus_dir, tmp_path, 1)
     log = tmp_path / "train_log.csv"
     rows = list(csv.reader(open(log)))
-    old = [r[:-3] for r in rows]   # as written before seed_huber, speed, speed_level were logged
+    old = [r[:-4] for r in rows]   # as written before seed_huber, speed, speed_level, spread_level
     with open(log, "w", newline="") as f:
         csv.writer(f).writerows(old)
     _run(corpus_dir, tmp_path, 2, "--resume", str(tmp_path / "checkpoint.safetensors"))

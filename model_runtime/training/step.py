@@ -3,7 +3,7 @@
 
 Generator loss = 500 * Huber + 5 * non-saturating GAN + 0.1 * speaker KLD
                + 0.05 * diversity term;  discriminator loss = binary cross-entropy.
-Our one addition, off by default: `seed_follow` * 500 * Huber on the seed frames alone. The
+Our first addition, off by default: `seed_follow` * 500 * Huber on the seed frames alone. The
 reference weighs the 4 seed frames like the other 30, and a short training learns to ignore
 them; at synthesis the next window then starts away from where the last one ended (a pop
 at every 2 s join). Weighting them makes the generator continue from its seed.
@@ -24,6 +24,11 @@ generated and the captured window's mean wrist speed. A frame's absolute speed d
 is minimised by the median speed, which is low where the speech does not decide the
 timing, so the motion stays small; a window's mean speed is less skewed and asks for as
 much motion as the captured window has, leaving the frame-level terms to time it.
+A fifth, off by default: `spread_level` * 500 * the mean absolute difference between the
+generated and the captured window's wrist spread (each wrist's mean distance from its own
+mean position over the window). Regression pulls every gesture toward the mean one, so the
+hands stay near the centre; the spread asks for as much room as the captured window takes,
+in whichever direction.
 Adam (0.5, 0.999), learning rates 5e-4 (generator) and 1e-4 (discriminator).
 """
 
@@ -51,6 +56,7 @@ class LossWeights:
     seed_follow: float = 0.0   # extra weight of the seed frames' Huber (0: the reference)
     speed_match: float = 0.0   # weight of the wrist-speed term (0: the reference)
     speed_level: float = 0.0   # weight of the window's mean wrist-speed term (0: the reference)
+    spread_level: float = 0.0  # weight of the window's wrist-spread term (0: the reference)
 
 
 @dataclass
@@ -97,16 +103,28 @@ def _chain_to(joint: int) -> tuple[int, ...]:
 WRIST_CHAINS = (_chain_to(LEFT_ARM[-1]), _chain_to(RIGHT_ARM[-1]))
 
 
+def _wrist_sums(delta: torch.Tensor) -> list[torch.Tensor]:
+    """(B, T, 27) differences of direction vectors -> per wrist (B, T, 3): the same
+    difference of the wrist's position, with the reference's bone lengths."""
+    d = delta.reshape(delta.shape[0], -1, N_BONES, 3)
+    lengths = torch.as_tensor(TED_BONE_LENGTHS, dtype=delta.dtype, device=delta.device)
+    return [(d[:, :, list(chain)] * lengths[list(chain)].view(1, 1, -1, 1)).sum(dim=2)
+            for chain in WRIST_CHAINS]
+
+
+def _norm(v: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt((v * v).sum(dim=-1) + 1e-10)
+
+
 def wrist_speeds(pose: torch.Tensor) -> torch.Tensor:
-    """(B, T, 27) direction vectors (minus their mean) -> (B, T - 1, 2) wrist speeds per frame,
-    with the reference's bone lengths."""
-    step = (pose[:, 1:] - pose[:, :-1]).reshape(pose.shape[0], -1, N_BONES, 3)
-    lengths = torch.as_tensor(TED_BONE_LENGTHS, dtype=pose.dtype, device=pose.device)
-    speeds = []
-    for chain in WRIST_CHAINS:
-        v = (step[:, :, list(chain)] * lengths[list(chain)].view(1, 1, -1, 1)).sum(dim=2)
-        speeds.append(torch.sqrt((v * v).sum(dim=-1) + 1e-10))
-    return torch.stack(speeds, dim=-1)
+    """(B, T, 27) direction vectors (minus their mean) -> (B, T - 1, 2) wrist speeds per frame."""
+    return torch.stack([_norm(v) for v in _wrist_sums(pose[:, 1:] - pose[:, :-1])], dim=-1)
+
+
+def wrist_spreads(pose: torch.Tensor) -> torch.Tensor:
+    """(B, T, 27) -> (B, 2) each wrist's mean distance from its mean position in the window."""
+    centred = pose - pose.mean(dim=1, keepdim=True)
+    return torch.stack([_norm(v).mean(dim=1) for v in _wrist_sums(centred)], dim=-1)
 
 
 def kld(mu, log_var):
@@ -175,9 +193,11 @@ class S2AGTrainer:
         speed, speed_target = wrist_speeds(out), wrist_speeds(reg_target)
         speed_term = F.l1_loss(speed, speed_target)
         level_term = F.l1_loss(speed.mean(dim=1), speed_target.mean(dim=1))
+        spread_term = F.l1_loss(wrist_spreads(out), wrist_spreads(reg_target))
         loss = (self.w.regression * (regression + self.w.seed_follow * seed_term
                                      + self.w.speed_match * speed_term
-                                     + self.w.speed_level * level_term)
+                                     + self.w.speed_level * level_term
+                                     + self.w.spread_level * spread_term)
                 + self.w.kld * k + self.w.diversity * div)
         if use_gan:
             gen_gan = -torch.mean(torch.log(self.disc(out) + LOG_EPS))
@@ -188,6 +208,7 @@ class S2AGTrainer:
         self.opt_g.step()
         self.steps += 1
         losses.update(huber=regression.item(), seed_huber=seed_term.item(),
-                      speed=speed_term.item(), speed_level=level_term.item(), kld=k.item(),
+                      speed=speed_term.item(), speed_level=level_term.item(),
+                      spread_level=spread_term.item(), kld=k.item(),
                       diversity=div.item(), total=loss.item())
         return losses

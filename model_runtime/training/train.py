@@ -47,12 +47,12 @@ from ..weights import ModelBundle, read_safetensors, save_bundle, write_safetens
 CHECKPOINT_FORMAT = "s2ag-train-checkpoint"
 CHECKPOINT_VERSION = 1
 LOSS_KEYS = ("total", "huber", "gan", "disc", "kld", "diversity", "seed_huber", "speed",
-             "speed_level")
+             "speed_level", "spread_level")
 LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset motion)"
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
                    "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed",
-                   "speed_match", "speed_level")
+                   "speed_match", "speed_level", "spread_level")
 
 
 # --------------------------------------------------------------------------- data
@@ -312,6 +312,10 @@ def parse_args(argv=None):
                     help="weight of a term matching each window's mean wrist speed to the "
                          "captured window's (0: the reference's losses); asks for motion as "
                          "big as the captured motion, where --speed-match alone keeps it small")
+    ap.add_argument("--spread-level", type=float, default=0.0,
+                    help="weight of a term matching each window's wrist spread (distance "
+                         "from the window's mean position) to the captured window's (0: the "
+                         "reference's losses); asks for gestures as large as the captured ones")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--final", default=None, help="bundle path (default OUT/model.safetensors)")
     ap.add_argument("--snapshot-steps", type=int, default=0,
@@ -432,7 +436,8 @@ def run(args) -> dict:
     trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps,
                           weights=LossWeights(seed_follow=args.seed_follow,
                                               speed_match=args.speed_match,
-                                              speed_level=args.speed_level))
+                                              speed_level=args.speed_level,
+                                              spread_level=args.spread_level))
     if matrix is not None:
         with torch.no_grad():
             trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))

@@ -7,22 +7,25 @@ made. Here the speech decides what the body does, by construction:
 1. Phrases. Voiced frames (`prosody.voiced`) with gaps of up to `MERGE_GAP` frames closed
    form phrases. Each phrase gets one gesture unit that starts `PREP` frames before its first
    voiced frame (preparation) and ends `RETRACT` frames after its last (retraction); units
-   that would overlap or leave less than `MIN_REST` frames of rest between them are merged.
-   Outside units the hands rest; inside a unit, silent frames advance the captured motion at
-   `PAUSE_RATE` of the speaking rate, so a short pause is a hold.
+   that would leave less than `MIN_REST` frames (1.6 s) of rest between them are merged, so
+   through a short pause the hands keep gesturing (the captured motion advances at
+   `PAUSE_RATE` of the speaking rate there) and only a long silence lets them settle.
 2. Gesture units. A unit is one captured clip's active part (its own preparation, strokes
    and retraction, idle frames trimmed; clips joined through their rest when one is too
    short), drawn from the utterance's style with a length near the unit's length times the
-   playback speed, and an energy near the speech's arousal. Clips are mirrored at random.
+   playback speed (the style's own tempo and the speech's arousal), and an energy near the
+   speech's arousal. Clips are mirrored at random.
 3. Strokes on stresses. The clip is time-warped (monotone, piecewise linear, both ends
    pinned) so that as many wrist-speed strokes as the speed bounds allow land exactly on the
    phrase's prosodic peaks (`prosody.peaks`: onset strength weighted by loudness, the
-   stressed syllables); dynamic programming picks the anchors.
-4. Gesture space and amplitude. The warped motion is brought in front of the torso by
-   `gesture_space.into_gesture_space`, its size scaled by the style's own energy, the
-   utterance's arousal and the frame's loudness (smoothed).
-5. Rest. Between units the body holds the style's rest (the captured rest torso, hands in
-   front of the belly); units start and end there, joined with short cross-fades.
+   stressed syllables); dynamic programming picks the anchors. Between anchors the clip
+   plays at an even pace: the speech decides when strokes happen, not the speed of every
+   frame (a real speaker's wrist speed hardly follows the onsets frame by frame).
+4. Gesture space at the captured size. The warped motion is moved around the style's
+   centre (`gesture_space`: the TED mean pose shifted by where the style's hands sit), its
+   excursions at their captured size, a little larger in loud passages.
+5. Rest. In long silences the body holds the style's rest (the captured rest torso, hands
+   lowered from the centre); units start and end there, joined with short cross-fades.
 
 `compose` is also the rule-based baseline of the evaluation: the same units, no network.
 """
@@ -39,22 +42,20 @@ from . import gesture_space, prosody
 from .bandai import MotionClip
 
 MERGE_GAP = 4        # frames of silence (0.27 s) that do not end a phrase
-# frames of preparation before and retraction after a phrase; 2 frames of preparation
-# (0.13 s, not 4) keep most of it out of the pause before the phrase, so the hands rest
-PREP, RETRACT = 2, 6
-MIN_REST = 4         # units closer than this are one unit
+PREP, RETRACT = 2, 6  # frames of preparation before and retraction after a phrase
+# units closer than this (1.6 s) are one unit: speakers hold or keep gesturing through
+# short pauses (pause / speaking speed 0.84 in real conversation) and settle in long ones
+MIN_REST = 24
 MAX_UNIT, MIN_UNIT = 40, 16  # longer units are split into parts of at least MIN_UNIT frames
-PAUSE_RATE = 0.12    # captured-motion rate in silent frames inside a unit (a hold)
-# ... and in speech: faster where the onset strength (spectral flux) is high, so the hands
-# move most on the syllables the speech stresses and slow down between them; squared, as
-# the anchors fix each stretch's mean rate and only the contrast within it is left to time
-# (the rules' wrist speed against the onset strength of the shared speech: 0.24 linear,
-# 0.33 squared)
-ONSET_RATE = (0.1, 2.5)   # rate = (a + b * onset) ** ONSET_CONTRAST
-ONSET_CONTRAST = 2.0
-MIN_SPEED, MAX_SPEED = 0.5, 1.7
+PAUSE_RATE = 0.7     # captured-motion rate in silent frames inside a unit
+LOUDNESS_GAIN = (0.85, 0.3)  # excursion scale = a + b * loudness (0..1, smoothed)
+MIN_SPEED, MAX_SPEED = 0.4, 2.2
+# a style plays its clips faster or slower by its own captured wrist speed (over the mean),
+# so an aroused style keeps its tempo though every style's strokes meet the same stresses
+STYLE_TEMPO = (0.5, 2.0)
 JOIN = 3             # cross-fade frames at a unit's ends and between clips
 IDLE_SPEED = 0.12    # m/s: slower wrists than this at a clip's ends are idle, trimmed
+EXCERPT_OVER = 1.5   # clips longer than this times the wanted length give an excerpt
 CLIP_SIGMA = 0.25    # energy match when drawing clips
 LENGTH_SIGMA = 0.35  # log-length match when drawing clips
 # Gaussian low-pass of the captured clips (frames): slower strokes, raises and holds keep
@@ -70,7 +71,7 @@ class Unit:
 
     name: str
     positions: np.ndarray   # (T, 10, 3)
-    rest: np.ndarray        # (2, 3) its wrists relative to the shoulders at rest
+    centre: np.ndarray      # (2, 3) its wrists' mean offsets from the shoulders
     energy: float           # 0..1 rank of its mean wrist speed
 
 
@@ -78,8 +79,9 @@ class Unit:
 class UnitPool:
     units: list
     by_style: dict          # style label -> unit indices
-    amplitude: dict         # style label -> gesture-size factor from its own energy
-    rest_pose: dict         # style label -> (10, 3) rest torso, hands in front
+    centre: dict            # style label -> (2, 3) its wrists' centre (right-arm axes)
+    tempo: dict             # style label -> playback speed from its captured wrist speed
+    rest_pose: dict         # style label -> (10, 3) rest torso, hands settled
 
     @classmethod
     def of(cls, clips: list[MotionClip], min_frames: int = 8) -> UnitPool:
@@ -90,7 +92,7 @@ class UnitPool:
             active = trim_idle(smooth)
             if len(active) < min_frames:
                 continue
-            units.append(Unit(c.name, active, gesture_space.source_rest(smooth), 0.0))
+            units.append(Unit(c.name, active, gesture_space.clip_centre(active), 0.0))
             styles.append(c.style_label)
             speeds.append(prosody.wrist_speed(active).mean())
         energy = prosody.percentile_rank(np.array(speeds))
@@ -99,15 +101,19 @@ class UnitPool:
             u.energy = float(energy[i])
             by_style.setdefault(s, []).append(i)
         overall = float(np.mean(speeds))
-        amplitude = {s: float(np.clip(np.sqrt(np.mean([speeds[i] for i in idx]) / overall),
-                                        0.7, 1.3))
-                     for s, idx in by_style.items()}
-        rest_pose = {}
+        tempo = {s: float(np.clip(np.mean([speeds[i] for i in idx]) / overall, *STYLE_TEMPO))
+                 for s, idx in by_style.items()}
+        # where each style holds its hands, against the median of all styles
+        style_mean = {s: np.median(np.stack([units[i].centre for i in idx]), 0)
+                      for s, idx in by_style.items()}
+        typical = np.median(np.stack(list(style_mean.values())), 0)
+        centre, rest_pose = {}, {}
         for s, idx in by_style.items():
             torso = np.median(np.stack([units[i].positions[0] for i in idx]), axis=0)
-            rest = np.median(np.stack([units[i].rest for i in idx]), axis=0)
-            rest_pose[s] = gesture_space.into_gesture_space(torso[None], rest)[0]
-        return cls(units, by_style, amplitude, rest_pose)
+            sw = gesture_space.shoulder_width(torso)
+            centre[s] = gesture_space.style_centre(sw, style_mean[s] - typical)
+            rest_pose[s] = gesture_space.rest_pose(torso, gesture_space.rest_of(centre[s], sw))
+        return cls(units, by_style, centre, tempo, rest_pose)
 
 
 @dataclass
@@ -273,8 +279,14 @@ def _draw_clips(pool: UnitPool, style: str, want: float, arousal: float, rng):
         u = pool.units[idx[rng.choice(len(idx), p=w / w.sum())]]
         flip = rng.random() < 0.5
         p = mirror(u.positions) if flip else u.positions
-        rest = u.rest[::-1] * np.array([-1.0, 1.0, 1.0]) if flip else u.rest
-        pieces.append((p, rest))
+        if len(p) > EXCERPT_OVER * left:
+            # a long take (several gestures in one clip) gives an excerpt of the length
+            # wanted, so it plays at its own tempo instead of being squeezed into the unit
+            n = int(round(left))
+            start = int(rng.integers(0, len(p) - n + 1))
+            p = p[start:start + n]
+        # right-arm axes are the same for both arms: mirroring swaps the arms
+        pieces.append((p, u.centre[::-1] if flip else u.centre))
         names.append(u.name + (" (mirrored)" if flip else ""))
         total += len(p)
     return pieces, names
@@ -296,13 +308,11 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
     rest_pose = pool.rest_pose[style]
     out = np.repeat(rest_pose[None].astype(np.float64), n, axis=0)
     voiced = np.asarray(speech.voiced, bool)
-    speed = float(np.clip(0.8 + 0.5 * arousal, MIN_SPEED, MAX_SPEED))
+    speed = float(np.clip(pool.tempo[style] * (0.8 + 0.5 * arousal), MIN_SPEED, MAX_SPEED))
     # loudness 0..1 within the utterance's voiced range, smoothed over about half a second
     loud = speech.loudness_db.astype(np.float64)
     top = np.percentile(loud[voiced], 95) if voiced.any() else loud.max()
     level = _smooth(np.clip((loud - (top - 25.0)) / 25.0, 0.0, 1.0), 7)
-    base_amp = pool.amplitude[style] * (0.75 + 0.5 * arousal)
-    flux = _smooth(np.clip(speech.onset.astype(np.float64), 0.0, 1.0), 3)
     names, in_unit = [], np.zeros(n, bool)
     for a, b, joined_before, joined_after in unit_spans(voiced, level):
         a = max(a - JOIN, 0) if joined_before else a   # overlap the phrase before
@@ -313,17 +323,16 @@ def compose(speech: prosody.SpeechProsody, arousal: float, pool: UnitPool, rng,
         src = _held_part(whole, not joined_before, not joined_after)
         strokes = prosody.strokes(prosody.wrist_speed(src))
         peaks = np.asarray([p - a for p in speech.peaks if a <= p < b])
-        rate = np.where(voiced[a:b], (ONSET_RATE[0] + ONSET_RATE[1] * flux[a:b]) ** ONSET_CONTRAST,
-                        PAUSE_RATE)
+        rate = np.where(voiced[a:b], 1.0, PAUSE_RATE)
         if not joined_before:
             rate[:PREP] = 1.0       # preparation and retraction move
         if not joined_after:
             rate[-RETRACT:] = 1.0
         chain = anchors(peaks, strokes, length, len(src), speed)
         moved = resample(src, warp(chain, rate))
-        amp = base_amp * (0.7 + 0.6 * level[a:b])
-        unit = gesture_space.into_gesture_space(moved, pieces[0][1], amplitude=amp,
-                                                rest_frame=whole[0])
+        amp = LOUDNESS_GAIN[0] + LOUDNESS_GAIN[1] * level[a:b]
+        unit = gesture_space.into_gesture_space(moved, pieces[0][1], pool.centre[style],
+                                                amplitude=amp, rest_frame=whole[0])
         j = min(JOIN + 1, length // 2)
         fade_in = np.minimum((np.arange(length) + 1) / j, 1.0)
         fade_out = np.ones(length) if joined_after else np.minimum(
