@@ -4,7 +4,9 @@
 import numpy as np
 import pytest
 
+from model_runtime.training.corpus.bandai import MotionClip
 from model_runtime.training.evaluation import gesture_figures as gf
+from model_runtime.training.evaluation import human_scale as hs
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, dir_vec_to_pose
 from model_runtime.text import TimedWord
 
@@ -122,10 +124,15 @@ def test_figures_of_a_generator_that_follows_the_speech():
     assert fig["pause_over_speaking"] < 0.4           # digital silence: little motion
     assert fig["onset_correlation"] > fig["onset_correlation_other_speech"]
     assert 0 <= fig["in_gesture_space"] <= 1 and fig["jerk_ratio"] > 0
-    # every target judged but the two this generator has no figure for: one style has no
-    # style pairs, and a generator without synthesis windows has no joins
-    assert set(gf.check_targets(fig)) == ({k for k, _, _ in gf.TARGETS}
-                                          - {"style_pairs_separated", "join_jerk_ratio"})
+    # every target judged but those this generator has no figure for: one style has no
+    # style ranks or aroused / calm ratio, and a generator without synthesis windows has
+    # no joins; without a captured reference there is no jerk against the capture
+    no_figure = {"join_jerk_ratio", "aroused_over_calm", *hs.STYLE_RANK_KEYS.values()}
+    assert set(gf.check_targets(fig)) == ({k for k, _, _ in gf.TARGETS} - no_figure
+                                          - {"jerk_over_capture"})
+    # silence moves nothing but the seed noise, while speaking lifts the forearms
+    assert fig["long_silence_over_speaking"] < 0.3
+    assert 0 < fig["settled_short_pauses"] < 1 and fig["hands_apart_sw"] > 0
     assert fig["beat_margin"] == fig["beat_consistency"] - fig["beat_consistency_random_onsets"]
     assert "reversed speech / seed" in gf.markdown({"scripted": fig})
     # under a microphone's floor the pause is no longer silent, and a generator that
@@ -179,6 +186,174 @@ def test_the_expressiveness_control_is_scored_apart_and_scales_the_motion():
     assert smaller["wrist_speed_m_s"] < 0.8 * plain["wrist_speed_m_s"]
     args = gf.parse_args(["--out", "x", "--expressiveness", "2", "--expressiveness", "1.5"])
     assert args.expressiveness == [2.0, 1.5]
+
+
+# --------------------------------------------------------------------------- human scale
+
+
+def _still_body(n: int) -> np.ndarray:
+    """(n, 10, 3): shoulders 0.4 m apart (sw = 0.4), wrists 0.6 m apart and 0.2 m below
+    the shoulders, the neck 0.04 m and the head top 0.08 m forward of the spine."""
+    j = np.zeros((n, 10, 3))
+    j[:, 1] = [0.0, -0.1, 0.04]
+    j[:, 3] = [0.0, -0.3, 0.08]
+    j[:, 4], j[:, 7] = [-0.2, 0.0, 0.0], [0.2, 0.0, 0.0]
+    j[:, 6], j[:, 9] = [-0.3, 0.2, 0.1], [0.3, 0.2, 0.1]
+    return j
+
+
+def test_size_figures_of_wrists_held_still():
+    f = hs.clip_figures(_still_body(30))
+    assert f["hands_apart_sw"] == pytest.approx(1.5)
+    assert f["wrist_below_shoulder_sw"] == pytest.approx(0.5)
+    assert f["wrist_height_sw"] == pytest.approx(-0.5)
+    assert f["spread_sw"] == pytest.approx(0.0)
+    assert f["wrist_speed_sw_s"] == pytest.approx(0.0)
+    assert f["head_forward_sw"] == pytest.approx(0.1)   # (0.08 - 0.04) / 0.4
+    assert f["lean_sw"] == pytest.approx(0.1)           # (0.04 - 0) / 0.4
+
+
+def test_size_figures_of_wrists_moving_at_a_constant_speed():
+    n = 31
+    j = _still_body(n)
+    x = 0.6 * np.arange(n) / gf.FPS                 # 0.6 m/s to the right
+    j[:, [6, 9], 0] += x[:, None]
+    f = hs.clip_figures(np.stack([j, j]))           # two takes, the same
+    assert f["wrist_speed_sw_s"] == pytest.approx(1.5)       # 0.6 / 0.4
+    assert f["wrist_speed_p90_sw_s"] == pytest.approx(1.5)
+    assert f["hands_apart_sw"] == pytest.approx(1.5)         # they move together
+    # 31 points 0.04 m apart: |k - 15| summed over k is 240, so 240 / 31 steps from the mean
+    assert f["spread_sw"] == pytest.approx(0.04 * 240 / 31 / 0.4)
+
+
+def test_spearman_on_known_ranks():
+    assert hs.spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert hs.spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    # 1 - 6 * sum(d^2) / (n (n^2 - 1)) = 1 - 6 * 4 / 120
+    assert hs.spearman([1, 2, 3, 4, 5], [2, 1, 4, 3, 5]) == pytest.approx(0.8)
+    # ties share their mean rank: ranks (1, 2.5, 2.5, 4) against (1, 2, 3, 4)
+    assert hs.spearman([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(
+        np.corrcoef([1, 2.5, 2.5, 4], [1, 2, 3, 4])[0, 1])
+    assert np.isnan(hs.spearman([1, 2], [1, 2])) and np.isnan(hs.spearman([1, 1, 1], [1, 2, 3]))
+
+
+def test_the_settled_short_pause_frames_and_their_pooled_ratio():
+    words = [TimedWord("a", 0.0, 1.0), TimedWord("b", 2.0, 3.0),    # a 1.0 s gap
+             TimedWord("c", 3.5, 4.0),                              # 0.5 s: too short
+             TimedWord("d", 5.0, 5.5)]                              # 1.0 s
+    gap = hs.short_gap_frames(words, 90)
+    # from 1.3 s to 1.7 s and from 4.3 s to 4.7 s at 15 fps
+    np.testing.assert_array_equal(np.flatnonzero(gap), [*range(20, 26), *range(65, 71)])
+    inside = hs.word_frames(words, 90)
+    assert inside.sum() == 16 + 16 + 8 + 8      # 0-15, 30-45, 53-60, 75-82
+    speed = np.where(inside, 2.0, np.where(gap, 1.0, 5.0))[None]
+    np.testing.assert_allclose(hs.pause_sums(speed, words), [12.0, 12, 96, 48])
+    assert hs.pooled_pause_ratio([hs.pause_sums(speed, words)]) == pytest.approx(0.5)
+    # pooled: a clip of 12 gap frames at 3 moves the ratio to (12 + 36) / 24 / 2
+    other = np.where(inside, 2.0, np.where(gap, 3.0, 0.0))[None]
+    assert hs.pooled_pause_ratio([hs.pause_sums(speed, words),
+                                  hs.pause_sums(other, words)]) == pytest.approx(1.0)
+    # overlapping words: the gap starts at the later end
+    late = [TimedWord("a", 0.0, 2.0), TimedWord("b", 0.5, 1.0), TimedWord("c", 3.0, 3.5)]
+    assert np.flatnonzero(hs.short_gap_frames(late, 60)).min() == 35     # 2.3 s
+
+
+def test_the_long_silence_ratio_starts_a_second_after_the_last_word():
+    words = [TimedWord("a", 0.0, 2.0), TimedWord("b", 6.0, 7.0)]
+    t = np.arange(120) / gf.FPS
+    speed = np.where((t < 3.0) | (t >= 6.0), 2.0, 0.5)[None]   # slow in the silence
+    assert hs.long_silence_ratio(speed, words, 2.0, 5.5) == pytest.approx(0.5 / 2.0)
+    speed[0, (t > 2.0) & (t < 3.0)] = 9.0          # the first second is not counted
+    assert hs.long_silence_ratio(speed, words, 2.0, 5.5) == pytest.approx(0.25)
+
+
+def test_aroused_over_calm_uses_the_style_part_of_the_label():
+    speed = {"d1-hdrB/angry": 3.0, "d1-hdrB/happy": 1.0, "d2-hdrA/elderly": 1.0,
+             "d1-hdrC/normal": 100.0}
+    assert hs.aroused_over_calm(speed) == pytest.approx(2.0)
+    assert np.isnan(hs.aroused_over_calm({"a/angry": 1.0, "a/normal": 1.0}))
+
+
+def _clip(label: str, positions: np.ndarray, content: str = "raise-up-both-hands"):
+    actor, style = label.split("/")
+    return MotionClip(f"{label}-{content}", content, style, actor, positions)
+
+
+def test_the_capture_reference_leaves_out_walks_and_keeps_styles_apart():
+    j = _still_body(30)
+    moving = j.copy()
+    moving[:, [6, 9], 0] += 0.6 * np.arange(30)[:, None] / gf.FPS
+    clips = [_clip("a/angry", moving), _clip("a/sad", j),
+             _clip("a/sad", moving * 3, content="walk")]       # a walk: left out
+    ref = hs.capture_reference(clips)
+    assert ref["styles"]["a/sad"]["wrist_speed_sw_s"] == pytest.approx(0.0)
+    assert ref["styles"]["a/angry"]["wrist_speed_sw_s"] == pytest.approx(1.5)
+    assert ref["size"]["hands_apart_sw"] == pytest.approx(1.5)
+    assert ref["jerk"] == pytest.approx(0.0, abs=1e-6)          # straight lines
+    column = gf.capture_column(clips, ref)
+    assert column["above_head"] == 0.0 and column["hands_apart_sw"] == pytest.approx(1.5)
+
+
+class _Styled(_Scripted):
+    """Loudness-driven like _Scripted, with a style that scales the forearm lift and bends
+    the trunk and the head forward: styles ordered from the most aroused to the calmest."""
+
+    styles = ["a/angry", "a/happy", "b/sad", "b/tired"]
+    size = (1.5, 1.0, 0.5, 0.3)
+
+    def __call__(self, wav, words, style, seed, k):
+        n = int(np.ceil(len(wav) / gf.SR * gf.FPS))
+        plain = np.tile(TED_MEAN_DIR_VEC, (k, n, 1)).reshape(k, n, 9, 3)
+        d = super().__call__(wav, words, style, seed, k).reshape(k, n, 9, 3)
+        d = plain + self.size[style] * (d - plain)
+        d[..., 0, 2] += 0.1 * self.size[style]           # spine -> neck: lean
+        d[..., 2, 2] += 0.3 * self.size[style]           # head -> head top: head forward
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        return d.reshape(k, n, 27).astype(np.float32)
+
+
+def _captured_like(gen, speech, order) -> list:
+    """Captured clips for gen's styles: style i moves like gen's style order[i]."""
+    return [_clip(label, gf.joints_of(gen(speech.wav, speech.words, o, 0, 1), LENGTHS)[0])
+            for label, o in zip(gen.styles, order)]
+
+
+def test_the_style_figures_rank_the_styles_against_the_capture():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    gen = _Styled()
+    real = {"jerk": 1.0, "speed": 1.0}
+    same = hs.capture_reference(_captured_like(gen, speeches[0], [0, 1, 2, 3]))
+    fig = gf.figures(gen, speeches, LENGTHS, takes=2, real=real, capture=same)
+    for rank in hs.STYLE_RANK_KEYS.values():
+        assert fig[rank] == pytest.approx(1.0), rank
+    speeds = {s: f["generated"]["wrist_speed_sw_s"] for s, f in fig["styles"].items()}
+    assert speeds["a/angry"] > speeds["a/happy"] > speeds["b/sad"] > speeds["b/tired"]
+    assert fig["aroused_over_calm"] == pytest.approx(
+        (speeds["a/angry"] + speeds["a/happy"]) / (speeds["b/sad"] + speeds["b/tired"]))
+    assert fig["aroused_over_calm"] > 1.5 and fig["aroused_over_calm_capture"] > 1.5
+    assert fig["jerk_over_capture"] == pytest.approx(fig["jerk_m_s3"] / same["jerk"])
+    assert {"aroused_over_calm", "style_rank_lean"} <= set(gf.check_targets(fig))
+    # a capture whose styles go the other way
+    reversed_ = hs.capture_reference(_captured_like(gen, speeches[0], [3, 2, 1, 0]))
+    flipped = gf.figures(gen, speeches, LENGTHS, takes=2, real=real, capture=reversed_)
+    assert flipped["style_rank_wrist_speed"] == pytest.approx(-1.0)
+    table = gf.markdown({"styled": fig, gf.CAPTURE_COLUMN:
+                         gf.capture_column(_captured_like(gen, speeches[0], [0, 1, 2, 3]),
+                                           same)})
+    assert "#### Styles: styled" in table and "| a/angry |" in table
+    assert "hands apart (sw)" in table and "aroused / calm" in table
+
+
+def test_the_human_scale_check_is_cheap_and_sees_the_styles():
+    speeches = [_speech(6, 1), _speech(5, 2)]
+    gen = _Styled()
+    r = hs.human_scale_check(gen, speeches, LENGTHS, styles=[0, 3], takes=1)
+    assert set(r["style_wrist_speed_sw_s"]) == {"a/angry", "b/tired"}
+    assert r["aroused_over_calm"] == pytest.approx(
+        r["style_wrist_speed_sw_s"]["a/angry"] / r["style_wrist_speed_sw_s"]["b/tired"])
+    assert r["aroused_over_calm"] > 2
+    assert r["hands_apart_sw"] > 0
+    assert np.isnan(hs.human_scale_check(gen, speeches, LENGTHS, [0, 1])["aroused_over_calm"])
 
 
 # Set from the bundled models' own figures on this subset with a margin: S2AG scores 2.28

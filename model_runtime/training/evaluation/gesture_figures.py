@@ -10,29 +10,44 @@ whole speech, K takes in one pass) over every style, on the shared speech clips 
 directions with the model's training bone lengths (metres, TED frame: x right, y DOWN,
 z forward, joint 0 the spine at the origin; wrists are joints 6 and 9). With
 --expressiveness E each model is also scored through the panel's Expressiveness control at
-E, in its own columns: a user control, not the model's result.
+E, in its own columns: a user control, not the model's result. The captured Bandai motion
+(--motion, default the shared npz; walks, runs, dashes and bows left out) is the reference
+of the jerk and style figures, and has a column of its own: size figures only, since it has
+no speech, and its contents are mostly hands raised and waved, not co-speech gesture.
 
 - speech dependence: mean wrist distance between the output for a speech and for (a) the
   same speech reversed in time, (b) another clip's speech cut or looped to the same length,
   (c) the same speech with another clip's transcript stretched over it, each over the mean
   wrist distance between two noise seeds on the original (same speech, same transcript).
-- rest in pauses: two utterances with 1.5 s of digital silence between them; mean wrist
-  speed from 0.4 s after the first one's last word to the end of the silence, over the mean
-  wrist speed while speaking (first word to last word of either utterance, pause left out).
+- human-scale figures (`human_scale`), per clip in units of the clip's shoulder width sw:
+  hands apart, wrist below its shoulder, spread, wrist speed (mean and 90th percentile, sw/s);
+  settled short pauses (word gaps of 0.8 s or more, 0.3 s in from either word, over the
+  speed inside words, on every clip and the pause test's joined pair); long silences (two
+  utterances with 3.5 s of silence, from 1 s after the last word, over speaking; generated
+  for the first 3 clips of each style only, to keep the cost down); jerk over the captured
+  clips' jerk.
+- style figures (`human_scale`): per style, wrist speed, spread, head forward of the neck,
+  lean and wrist height of the generated takes and of the style's captured clips; their
+  Spearman rank correlation across the styles; aroused / calm wrist speed (also captured).
+- rest in pauses (a diagnostic since issue 24; real speakers show 0.84): two utterances
+  with 1.5 s of digital silence between them; mean wrist speed from 0.4 s after the first
+  one's last word to the end of the silence, over the mean wrist speed while speaking
+  (first word to last word of either utterance, pause left out).
   For diagnosis, not a target: the same without the pause's last 0.5 s, where a speaker
   (and the corpus' gesture units) already prepare the next utterance's first gesture.
   Also for diagnosis: the same two utterances with a pink noise floor 30 dB under the
   speech, as a microphone in a quiet room records them (the pause is then not digital
   silence), and the onset correlation of that take's first utterance.
-- onset correlation: Pearson correlation of the mean wrist speed per frame with the onset
-  strength of the speech (librosa's recipe, `speech_onsets.onset_envelope`, averaged over
-  each 1/15 s frame); baseline: the same motion against another clip's onset strength.
-- beat consistency: BEAT's score (`metrics.beat_consistency`) against the speech's onsets,
-  and against as many onsets drawn uniformly at random (the random-onset baseline);
-  `beat_margin` is the difference. For scale, `beat_margin_every_onset` is the margin of a
-  motion with a beat on every onset of the speech: with BEAT's 0.3 s width and speech of
-  about 4 onsets a second, random onsets already lie near some onset, so even that motion
-  is only a little above the random baseline.
+- onset correlation (a diagnostic; real speakers show 0.02): Pearson correlation of the
+  mean wrist speed per frame with the onset strength of the speech (librosa's recipe,
+  `speech_onsets.onset_envelope`, averaged over each 1/15 s frame); baseline: the same
+  motion against another clip's onset strength.
+- beat consistency (a diagnostic): BEAT's score (`metrics.beat_consistency`) against the
+  speech's onsets, and against as many onsets drawn uniformly at random (the random-onset
+  baseline); `beat_margin` is the difference. For scale, `beat_margin_every_onset` is the
+  margin of a motion with a beat on every onset of the speech: with BEAT's 0.3 s width and
+  speech of about 4 onsets a second, random onsets already lie near some onset, so even
+  that motion is only a little above the random baseline.
 - stride autocorrelation: autocorrelation of the mean wrist height at 2 s (30 frames), on
   all the clips spoken one after another (a minute or more of continuous speech).
 - gesture space: frames with a wrist above the head top; with a wrist above its own
@@ -70,12 +85,14 @@ from ... import synthesis, timing
 from ...errors import S2AGInputError
 from ...text import TimedWord
 from ..corpus import recording
+from . import human_scale as hs
 from . import metrics, speech_onsets
+from .human_scale import jerk, joints_of, wrist_speed
 
 FPS = timing.FPS
 SR = timing.SAMPLE_RATE
 WRISTS = metrics.WRIST_JOINTS
-SHOULDERS = (4, 7)
+SHOULDERS = hs.SHOULDERS
 NECK, HEAD_TOP = 1, 3
 PAUSE_S = 1.5
 PAUSE_SETTLE_S = 0.4
@@ -84,6 +101,7 @@ NOISE_FLOOR_DB = 30.0   # pink noise this far under the speech: a quiet room's m
 STRIDE_FRAMES = timing.STRIDE_FRAMES
 BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
+CAPTURE_COLUMN = "captured Bandai clips (no speech)"
 DEFAULT_SPEECH = Path(__file__).resolve().parents[4] / "shared" / "data" / "speech"
 
 
@@ -243,20 +261,10 @@ class RuleGenerator:
 # --------------------------------------------------------------------------- figures
 
 
-def joints_of(dir_vec: np.ndarray, bone_lengths) -> np.ndarray:
-    return metrics.joint_positions(np.asarray(dir_vec, np.float32), bone_lengths)
-
-
 def wrist_distance(a: np.ndarray, b: np.ndarray) -> float:
     n = min(a.shape[-3], b.shape[-3])
     w = list(WRISTS)
     return float(np.linalg.norm(a[..., :n, w, :] - b[..., :n, w, :], axis=-1).mean())
-
-
-def wrist_speed(j: np.ndarray) -> np.ndarray:
-    """(..., T, 10, 3) -> (..., T) mean speed of the two wrists, m/s (frame 0 repeats 1)."""
-    v = metrics.speed_envelope(j, FPS, WRISTS)
-    return np.concatenate([v[..., :1], v], axis=-1)
 
 
 def onset_strength_frames(wav: np.ndarray, n_frames: int) -> np.ndarray:
@@ -273,12 +281,6 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a - a.mean(), b - b.mean()
     d = np.sqrt((a * a).sum() * (b * b).sum())
     return float((a * b).sum() / d) if d > 0 else 0.0
-
-
-def jerk(j: np.ndarray) -> np.ndarray:
-    """(..., T, 10, 3) -> (..., T - 3) mean wrist jerk magnitude, m/s^3."""
-    w = j[..., list(WRISTS), :]
-    return np.linalg.norm(np.diff(w, 3, axis=-3), axis=-1).mean(-1) * FPS ** 3
 
 
 def gesture_space(j: np.ndarray) -> dict:
@@ -334,9 +336,13 @@ def _join_frames(n: int) -> np.ndarray:
 
 def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             styles: list[int] | None = None, real: dict | None = None,
-            log=lambda msg: None) -> dict:
+            log=lambda msg: None, capture: dict | None = None) -> dict:
     """All figures of one generator over `styles` (default every style) and `speeches`;
-    `real`: the training motion's figures (`real_motion`), for the jerk and speed ratios."""
+    `real`: the training motion's figures (`real_motion`), for the jerk and speed ratios;
+    `capture`: the captured clips' (`human_scale.capture_reference`), for the jerk against
+    the capture and the style figures. The human-scale figures reuse the takes generated
+    for the other figures; only the long-silence pair is generated for them, and only for
+    the first `human_scale.LONG_SILENCE_CLIPS` clips of each style."""
     styles = list(range(len(gen.styles))) if styles is None else styles
     if len(speeches) < 2:
         raise S2AGInputError("the gesture figures need at least two speech clips")
@@ -350,11 +356,12 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                                  "beat_every_onset", "beat_random_every_onset",
                                  "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
                                  "join_jerk", "other_jerk", "speed", "pause_speed_floor",
-                                 "speaking_speed_floor", "onset_r_floor", "seed_pose")}
-    space, take_means = [], {}
+                                 "speaking_speed_floor", "onset_r_floor", "seed_pose",
+                                 "short_pause", "long_silence")}
+    space, take_means, size, by_style = [], {}, [], {}
     for si in styles:
         t0 = time.time()
-        means = []
+        means, style_size = [], []
         for i, s in enumerate(speeches):
             other = speeches[(i + 1) % n]
             a = joints_of(gen(s.wav, s.words, si, 0, takes), bone_lengths)
@@ -392,9 +399,15 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                 acc["other_jerk"].append(float(jk[..., ~hit].mean()))
             space.append(gesture_space(a))
             means.append(a.mean(axis=-3))            # (takes, 10, 3) per clip
+            style_size.append(hs.clip_figures(a))
+            acc["short_pause"].append(hs.pause_sums(hs.wrist_speed_sw(a), s.words))
+            if i < hs.LONG_SILENCE_CLIPS:
+                acc["long_silence"].append(long_silence(gen, s, other, si, takes, bone_lengths))
             # a pause between this clip and the next
             wav, words = joined(s, other, PAUSE_S)
-            p = wrist_speed(joints_of(gen(wav, words, si, 0, takes), bone_lengths))
+            pj = joints_of(gen(wav, words, si, 0, takes), bone_lengths)
+            p = wrist_speed(pj)
+            acc["short_pause"].append(hs.pause_sums(hs.wrist_speed_sw(pj), words))
             # the same as a microphone in a room records it (for diagnosis, not a target)
             floored = recording.with_floor(wav, NOISE_FLOOR_DB, "pink",
                                            np.random.default_rng([si, i]))
@@ -420,10 +433,47 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
         for k in range(takes):
             acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
         take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
+        size += style_size
+        by_style[gen.styles[si]] = hs.mean_figures(style_size, hs.STYLE_KEYS)
         if gen.takes_seed_pose:
             acc["seed_pose"] += seed_pose_honoured(gen, speeches[0], si)
         log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
-    return _summary(acc, space, take_means, gen.styles, real or {})
+    out = _summary(acc, space, take_means, gen.styles, real or {})
+    out.update(_human_scale_summary(acc, size, by_style, capture or {}, jerk_m_s3=out["jerk_m_s3"]))
+    return out
+
+
+def long_silence(gen, s: Speech, other: Speech, style: int, takes: int, bone_lengths) -> float:
+    """`s` and `other` with a long silence between them: the settled speed over speaking."""
+    wav, words = joined(s, other, hs.LONG_SILENCE_S)
+    j = joints_of(gen(wav, words, style, 0, takes), bone_lengths)
+    return hs.long_silence_ratio(hs.wrist_speed_sw(j), words, max(x.end for x in s.words),
+                                 s.seconds + hs.LONG_SILENCE_S)
+
+
+def _human_scale_summary(acc: dict, size: list, by_style: dict, capture: dict,
+                         jerk_m_s3: float) -> dict:
+    captured = capture.get("styles", {})
+    out = {**hs.mean_figures(size, hs.SIZE_KEYS),
+           "settled_short_pauses": hs.pooled_pause_ratio(acc["short_pause"]),
+           "long_silence_over_speaking": (float(np.nanmean(acc["long_silence"]))
+                                          if acc["long_silence"] else float("nan")),
+           "jerk_over_capture": (jerk_m_s3 / capture["jerk"] if capture.get("jerk")
+                                 else float("nan")),
+           "aroused_over_calm_capture": capture.get("aroused_over_calm", float("nan")),
+           "styles": {s: {"generated": f, "captured": captured.get(s)}
+                      for s, f in by_style.items()}}
+    out.update(hs.style_comparison(by_style, captured))
+    return out
+
+
+def capture_column(clips: list, ref: dict) -> dict:
+    """The captured clips' own size and gesture-space figures (no speech: no speech, pause
+    or style-rank figures), a reference column for the table; `ref`: their
+    `human_scale.capture_reference`."""
+    clips = hs.speech_like(clips)
+    space = hs.mean_figures([gesture_space(c.positions) for c in clips])
+    return {**ref["size"], **space, "aroused_over_calm": ref["aroused_over_calm"]}
 
 
 def _summary(acc: dict, space: list, take_means: dict, names: list, real: dict) -> dict:
@@ -481,19 +531,28 @@ def style_separation(take_means: dict, names: list) -> dict:
 
 # --------------------------------------------------------------------------- the command
 
+# Issue 24's targets. Retired, kept as diagnostic rows: the pause speed (<= 0.4) and onset
+# correlation (>= 0.2) targets, which real speakers miss (0.84 and 0.02), the beat margin
+# (no motion met it), the gesture space and the style pairs (now the style ranks).
 TARGETS = (  # key, test, text
     ("reversed_over_seed", lambda v: v >= 1.0, ">= 1.0"),
     ("other_text_over_seed", lambda v: v >= 0.3, ">= 0.3"),
-    ("pause_over_speaking", lambda v: v <= 0.4, "<= 0.4"),
-    ("onset_correlation", lambda v: v >= 0.2, ">= 0.2"),
-    ("beat_margin", lambda v: v >= 0.1, ">= 0.1"),
     ("stride_autocorrelation", lambda v: v <= 0.3, "<= 0.3"),
+    ("hands_apart_sw", lambda v: 1.3 <= v <= 1.9, "1.3-1.9"),
+    ("spread_sw", lambda v: v >= 0.45, ">= 0.45"),
+    ("wrist_speed_sw_s", lambda v: 1.0 <= v <= 2.1, "1.0-2.1"),
     ("above_head", lambda v: v <= 0.01, "<= 1 %"),
-    ("above_shoulder", lambda v: v <= 0.15, "<= 15 %"),
-    ("in_gesture_space", lambda v: v >= 0.6, ">= 60 %"),
-    ("jerk_ratio", lambda v: v <= 1.2, "<= 1.2"),
+    ("above_shoulder", lambda v: 0.05 <= v <= 0.30, "5-30 %"),
+    ("settled_short_pauses", lambda v: 0.5 <= v <= 1.1, "0.5-1.1"),
+    ("long_silence_over_speaking", lambda v: v <= 0.3, "<= 0.3"),
+    ("jerk_over_capture", lambda v: v <= 1.5, "<= 1.5"),
     ("join_jerk_ratio", lambda v: v <= 1.2, "<= 1.2 (no pops)"),
-    ("style_pairs_separated", lambda v: v > 0.5, "> 50 %"),
+    ("style_rank_wrist_speed", lambda v: v >= 0.7, ">= 0.7"),
+    ("style_rank_spread", lambda v: v >= 0.7, ">= 0.7"),
+    ("style_rank_head_forward", lambda v: v >= 0.7, ">= 0.7"),
+    ("style_rank_lean", lambda v: v >= 0.6, ">= 0.6"),
+    ("style_rank_wrist_height", lambda v: v >= 0.6, ">= 0.6"),
+    ("aroused_over_calm", lambda v: v >= 1.5, ">= 1.5"),
 )
 ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}"),
         ("reversed_over_seed", "reversed speech / seed", "{:.2f}"),
@@ -512,13 +571,30 @@ ROWS = (("seed_wrist_cm", "wrist distance between two noise seeds (cm)", "{:.2f}
         ("beat_margin", "  margin over random onsets", "{:+.3f}"),
         ("beat_margin_every_onset", "  margin of a beat on every onset", "{:+.3f}"),
         ("stride_autocorrelation", "wrist height autocorrelation at 2 s", "{:.2f}"),
+        ("hands_apart_sw", "hands apart (sw)", "{:.2f}"),
+        ("wrist_below_shoulder_sw", "wrist below its shoulder (sw)", "{:.2f}"),
+        ("spread_sw", "spread: a wrist from its mean position in the clip (sw)", "{:.2f}"),
+        ("wrist_speed_sw_s", "wrist speed, mean (sw/s)", "{:.2f}"),
+        ("wrist_speed_p90_sw_s", "  90th percentile (sw/s)", "{:.2f}"),
         ("above_head", "frames, a wrist above the head", "{:.1%}"),
         ("above_shoulder", "frames, a wrist above its shoulder", "{:.1%}"),
         ("in_gesture_space", "frames, a wrist in the gesture space", "{:.1%}"),
+        ("settled_short_pauses", "settled short pauses (word gaps >= 0.8 s) / speaking",
+         "{:.2f}"),
+        ("long_silence_over_speaking",
+         f"long silences ({hs.LONG_SILENCE_S:g} s, from {hs.LONG_SETTLE_S:g} s in) / speaking",
+         "{:.2f}"),
         ("wrist_speed_m_s", "wrist speed (m/s)", "{:.3f}"),
         ("speed_ratio", "  over the training motion's", "{:.2f}"),
+        ("jerk_over_capture", "jerk / captured motion's", "{:.2f}"),
         ("jerk_ratio", "jerk / training motion's", "{:.2f}"),
         ("join_jerk_ratio", "jerk at window joins / elsewhere", "{:.2f}"),
+        ("style_rank_wrist_speed", "styles vs capture, rank correlation: wrist speed", "{:.2f}"),
+        ("style_rank_spread", "  spread", "{:.2f}"),
+        ("style_rank_head_forward", "  head forward of the neck", "{:.2f}"),
+        ("style_rank_lean", "  neck forward of the spine (lean)", "{:.2f}"),
+        ("style_rank_wrist_height", "  wrist height", "{:.2f}"),
+        ("aroused_over_calm", "aroused / calm styles' wrist speed", "{:.2f}"),
         ("style_pairs_separated", "style pairs further apart than takes", "{:.0%}"),
         ("style_between_cm", "  median distance between styles (cm)", "{:.2f}"),
         ("style_within_cm", "  mean distance between takes (cm)", "{:.2f}"),
@@ -538,6 +614,9 @@ def markdown(results: dict) -> str:
             cells.append("-" if v is None or (isinstance(v, float) and np.isnan(v))
                          else fmt.format(v))
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {targets.get(key, '')} |")
+    for c in cols:     # per style, where more than one style was scored
+        if len(results[c].get("styles") or {}) > 1:
+            lines += ["", hs.style_markdown(c, results[c]["styles"], results[c])]
     return "\n".join(lines)
 
 
@@ -545,6 +624,17 @@ def check_targets(fig: dict) -> dict:
     """Target -> met, for the figures this generator has (rules have no window joins)."""
     return {k: bool(test(fig[k])) for k, test, _ in TARGETS
             if k in fig and not np.isnan(fig[k])}
+
+
+def load_capture(path, log) -> tuple[list, dict | None]:
+    """The captured Bandai clips and their reference figures; none if the npz is missing."""
+    from ..corpus import bandai
+
+    if not Path(path).is_file():
+        log(f"no captured motion at {path}: no jerk-vs-capture or style figures")
+        return [], None
+    clips = bandai.load_npz_clips(path, skip_content=hs.NOT_SPEECH_CONTENT)
+    return clips, hs.capture_reference(clips)
 
 
 def parse_args(argv=None):
@@ -558,7 +648,9 @@ def parse_args(argv=None):
                         "at this value, in its own rows (repeat for several)")
     p.add_argument("--corpus", help="corpus: held-out voices and the jerk reference")
     p.add_argument("--speech", default=str(DEFAULT_SPEECH), help="the shared speech folder")
-    p.add_argument("--motion", default=None, help="Bandai npz for --rules (default: shared)")
+    p.add_argument("--motion", default=None,
+                   help="Bandai npz: the rules' units, the jerk and style reference "
+                        "(default: shared)")
     p.add_argument("--voices", type=int, default=13, help="held-out voice utterances")
     p.add_argument("--takes", type=int, default=8)
     p.add_argument("--styles", default="all", help="'all' or comma-separated style indices")
@@ -593,11 +685,13 @@ def main(argv=None) -> int:
         any_bundle = next(iter(bundles.values()), None)
         lengths = np.asarray((any_bundle.skeleton or {}).get("training_bone_lengths_m")
                              or metrics.TED_BONE_LENGTHS, np.float32) if any_bundle else None
+        motion = args.motion or str(Path(args.speech).parent / "motion"
+                                    / "bandai_upper10_15fps.npz")
+        clips, capture = load_capture(motion, log)
         if args.rules:
             from ..corpus import bandai
-            motion = args.motion or str(Path(args.speech).parent / "motion"
-                                        / "bandai_upper10_15fps.npz")
-            clips = bandai.load_npz_clips(motion)
+            if not clips:
+                raise S2AGInputError(f"--rules needs the captured motion ({motion})")
             styles = list(any_bundle.speakers) if any_bundle else sorted(
                 {c.style_label for c in clips})
             gens["rules"] = RuleGenerator(clips, styles)
@@ -611,11 +705,16 @@ def main(argv=None) -> int:
         for set_name, speeches in sets.items():
             for name, gen in gens.items():
                 log(f"{name} on {set_name}: {len(speeches)} clips")
-                fig = figures(gen, speeches, lengths, args.takes, styles, real, log)
+                fig = figures(gen, speeches, lengths, args.takes, styles, real, log, capture)
                 fig["targets_met"] = check_targets(fig)
                 results[f"{name} ({set_name})"] = fig
         (out / "gesture_figures.json").write_text(json.dumps(results, indent=1))
-        table = markdown(results)
+        columns = dict(results)
+        if capture:     # a reference column, in a file of its own: it is no generator's
+            columns[CAPTURE_COLUMN] = capture_column(clips, capture)
+            (out / "captured_figures.json").write_text(
+                json.dumps({**columns[CAPTURE_COLUMN], "styles": capture["styles"]}, indent=1))
+        table = markdown(columns)
         (out / "gesture_figures.md").write_text(table + "\n")
         print(table)
     except S2AGInputError as exc:
