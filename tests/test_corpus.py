@@ -348,7 +348,7 @@ def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, c
     """The evaluation of the gesture figures, end to end: the bundled weights and the
     rule-based baseline on the speech of a folder (its bad files named and skipped) and on
     the corpus' held-out voices, the jerk against the corpus' own motion."""
-    from model_runtime.training.evaluation import gesture_figures
+    from model_runtime.training.evaluation import gesture_figures, human_scale
     from model_runtime.generate import DEFAULT_WEIGHTS
 
     out = tmp_path / "figures"
@@ -368,7 +368,8 @@ def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, c
         assert 0 < fig["beat_margin_every_onset"] < 1
         # every target is judged where its figure exists: one style has no style pairs,
         # and the rules have no synthesis windows, so no joins
-        expected = {k for k, _, _ in gesture_figures.TARGETS} - {"style_pairs_separated"}
+        expected = {k for k, _, _ in gesture_figures.TARGETS} - {
+            "aroused_over_calm", *human_scale.STYLE_RANK_KEYS.values()}
         if name.startswith("rules"):
             expected -= {"join_jerk_ratio"}
         assert set(fig["targets_met"]) == expected, name
