@@ -335,15 +335,16 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def figure_targets_met(bundle, name: str, speeches: list) -> int:
+def figure_targets_met(bundle, name: str, speeches: list, capture: dict | None = None) -> int:
     """How many gesture-figure targets a bundle meets on a quick set (`speeches`, 4 styles
-    spread over the list, 4 takes)."""
+    spread over the list, 4 takes; `capture`: the captured clips' reference figures, for
+    the jerk and style targets)."""
     from .evaluation import gesture_figures as gf
 
     gen = gf.NetworkGenerator(bundle)
     styles = sorted({round(i * (len(gen.styles) - 1) / 3) for i in range(4)})
     lengths = np.asarray(bundle.skeleton.get("training_bone_lengths_m"), np.float32)
-    met = gf.check_targets(gf.figures(gen, speeches, lengths, 4, styles))
+    met = gf.check_targets(gf.figures(gen, speeches, lengths, 4, styles, capture=capture))
     print(f"[select] {name}: {sum(met.values())} targets met "
           f"({', '.join(k for k, v in met.items() if v)})", file=sys.stderr)
     return sum(met.values())
@@ -365,6 +366,8 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
     if by == "figures":
         from .evaluation import gesture_figures as gf
         speeches = gf.shared_speech(gf.DEFAULT_SPEECH)  # read and aligned once
+        capture = gf.load_capture(gf.DEFAULT_MOTION,
+                                  lambda m: print(f"[select] {m}", file=sys.stderr))[1]
     for path in candidates:
         bundle = load_bundle(path)
         if data is None:
@@ -375,7 +378,7 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
         scores[path.name] = validation_huber(holder, data)
         print(f"[select] {path.name}: {split} huber {scores[path.name]:.5f}", file=sys.stderr)
         if by == "figures":
-            met[path.name] = figure_targets_met(bundle, path.name, speeches)
+            met[path.name] = figure_targets_met(bundle, path.name, speeches, capture)
     rule = f"lowest {split} Huber of {len(scores)} bundles"
     rank = {name: (-met.get(name, 0), h) for name, h in scores.items()}
     if by == "figures":

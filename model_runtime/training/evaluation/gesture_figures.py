@@ -103,6 +103,7 @@ BOX_BELOW_SPINE_M = 0.20
 BOX_HALF_WIDTH_M = 0.45
 CAPTURE_COLUMN = "captured Bandai clips (no speech)"
 DEFAULT_SPEECH = Path(__file__).resolve().parents[4] / "shared" / "data" / "speech"
+DEFAULT_MOTION = DEFAULT_SPEECH.parent / "motion" / "bandai_upper10_15fps.npz"
 
 
 @dataclass
@@ -685,8 +686,7 @@ def main(argv=None) -> int:
         any_bundle = next(iter(bundles.values()), None)
         lengths = np.asarray((any_bundle.skeleton or {}).get("training_bone_lengths_m")
                              or metrics.TED_BONE_LENGTHS, np.float32) if any_bundle else None
-        motion = args.motion or str(Path(args.speech).parent / "motion"
-                                    / "bandai_upper10_15fps.npz")
+        motion = args.motion or str(Path(args.speech).parent / "motion" / DEFAULT_MOTION.name)
         clips, capture = load_capture(motion, log)
         if args.rules:
             from ..corpus import bandai
