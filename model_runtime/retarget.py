@@ -29,8 +29,10 @@ Conventions, exactly:
   character frame in armature space is read off its rest pose (left = right shoulder -> left
   shoulder, up = spine -> head) and snapped to the nearest armature axes when within 30 degrees,
   so Blender-built rigs (Z up) and FBX imports (Y up data under a 90-degree X rotation) both get
-  the frame they face. World = orthogonal part of matrix_world (scale removed, mirroring kept)
-  @ that armature-space frame: `character_frame()`. So the generated character stands and faces
+  the frame they face. Under a mirroring object the rest pose's lean (elbows, neck) says
+  whether the data or the world is the mirrored character (`_forward_cue`). World =
+  orthogonal part of matrix_world (scale removed, mirroring kept) @ that armature-space
+  frame: `character_frame()`. So the generated character stands and faces
   the way the rig stands and faces, wherever the object is and however it is rotated.
 - Time: source frames are at `src_fps` (15); a take resampled to a scene rate has keys at scene
   frames k = 0..N-1 (time k / rate), N = floor((F - 1) * rate / src_fps) + 1. Best: slerp the
@@ -54,6 +56,7 @@ SLOTS = ("spine", "neck", "head", "clavicle.L", "upper_arm.L", "forearm.L",
          "clavicle.R", "upper_arm.R", "forearm.R")
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 SNAP_DEGREES = 30.0
+FACING_CUE = 0.02     # sines: a rest pose leaning less than this towards a side says nothing
 LIMB_DEGREES = 30.0   # a Y axis further than this off its limb is not the bone's direction
 # the slot whose bone's head ends each slot's limb (the head and forearms end at a child)
 NEXT_SLOT = {"spine": "neck", "neck": "head", "clavicle.L": "upper_arm.L",
@@ -431,7 +434,25 @@ def armature_character_axes(rig: RigRest, mapping: Mapping | None = None) -> np.
     traces = np.einsum("kij,ij->k", _AXIS_FRAMES, est)
     k = int(np.argmax(traces))
     angle = np.degrees(np.arccos(np.clip((traces[k] - 1.0) / 2.0, -1.0, 1.0)))
-    return _AXIS_FRAMES[k].copy() if angle <= SNAP_DEGREES else est
+    axes = _AXIS_FRAMES[k].copy() if angle <= SNAP_DEGREES else est
+    if np.linalg.det(rig.world[:3, :3]) < 0 and _forward_cue(rig, m, axes[:, 1]) < -FACING_CUE:
+        axes[:, 1] *= -1.0   # mirrored data under a mirroring object: it faces the other way
+    return axes
+
+
+def _forward_cue(rig: RigRest, m: dict, back: np.ndarray) -> float:
+    """How far the rig's rest pose leans towards -back: the elbows' bend (the wrists in front
+    of the elbows) and the neck's lean, as sines summed over the bones that are mapped.
+
+    Left and up alone cannot say which way a mirrored rig faces: a mirrored character (the
+    object's scale -1) and mirrored armature data that the object mirrors back look alike
+    but face opposite ways. The armature data is taken to be an unmirrored character unless
+    the object mirrors it and the pose says the data faces the other way."""
+    cue = 0.0
+    for slot in ("forearm.L", "forearm.R", "neck"):
+        if slot in m and m[slot] in rig.names:
+            cue -= float(np.dot(rig.aim(rig.index(m[slot])), back))
+    return cue
 
 
 def character_frame(rig: RigRest, mapping: Mapping | None = None) -> np.ndarray:

@@ -111,6 +111,9 @@ def probe(obj, mapping) -> tuple[retarget.RigRest, dict[str, np.ndarray]]:
     from mathutils import Matrix
     turn = Matrix.Rotation(PROBE_ANGLE, 4, PROBE_AXIS)
     weights = {}
+    # Armature.transform() (scripts, importers) moves the bones but leaves the evaluated pose
+    # on the old ones until the armature is tagged: the pose read here must match the rest.
+    obj.data.update_tag()
     try:
         before = _evaluated(obj, bones)
         rot0 = dict(zip(bones, _rotation_of(np.stack([before[b] for b in bones]))))

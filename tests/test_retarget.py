@@ -218,6 +218,19 @@ def test_character_frame_follows_the_rig_not_its_data_axes():
     np.testing.assert_allclose(rt.character_frame(rig, partial), rot_z(90), atol=1e-9)
 
 
+def test_mirrored_data_under_a_mirroring_object_faces_as_the_world_shows_it():
+    """Left and up alone cannot tell a mirrored character (the object's scale -1) from
+    mirrored data that the object mirrors back; the rest pose's lean (elbows, neck) can."""
+    mirror = np.diag([-1.0, 1.0, 1.0])
+    # A mirrored character: its .L side at world -X, still facing -Y.
+    rig = humanoid("A", np.eye(3), object_matrix(mirror))
+    np.testing.assert_allclose(rt.character_frame(rig, MAPPING), mirror, atol=1e-9)
+    # Mirrored (and Y-up, centimetre) data that the object puts back: the plain rig's frame.
+    for data, world in ((mirror, mirror), (100 * rot_x(-90) @ mirror, mirror @ rot_x(90) / 100)):
+        rig = humanoid("T", data, object_matrix(world))
+        np.testing.assert_allclose(rt.character_frame(rig, MAPPING), np.eye(3), atol=1e-9)
+
+
 def test_rest_pose_targets_give_identity_and_mean_pose_is_reachable():
     rig = humanoid("A")
     dirs = rt.world_directions(rig)
