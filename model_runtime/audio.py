@@ -35,6 +35,9 @@ MAX_CLIPPED_FRACTION = 0.01
 CLIP_LEVEL = 0.999  # "at the ceiling" means within 0.1 % of the peak
 CLIP_MIN_RUN = 3  # a flat top is at least this many equal-sign samples at the ceiling
 SPEAKING_DB = 30.0  # 20 ms frames within this of the loudest count as speaking
+# A mix of the channels this far below its loudest channel (-20 dB) means the channels cancel
+# out (one is polarity-inverted): the loudest channel is the speech then.
+CANCELLED_MIX = 0.1
 
 # Resampler: Kaiser-windowed sinc with >= 100 dB stopband attenuation and its transition band
 # at about 92.5-99.5 % of the lower Nyquist (7.4-7.95 kHz when going down to 16 kHz), close to
@@ -85,7 +88,36 @@ def to_mono(samples: np.ndarray) -> np.ndarray:
         raise S2AGInputError(
             f"audio samples must be 1-D (mono) or (frames, channels); got shape {samples.shape}"
         )
-    return samples.mean(axis=1, dtype=np.float64).astype(np.float32)
+    return mono_mix(samples)[0]
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[::7]   # a level, not a measurement: no float64 copy of long speech
+    return float(np.sqrt(np.mean(np.square(x, dtype=np.float64)))) if x.size else 0.0
+
+
+def is_quiet(mixed: np.ndarray) -> bool:
+    """Whether a mix is too quiet to be speech (-60 dBFS RMS): do its channels cancel?"""
+    return _rms(mixed) < 1e-3
+
+
+def mono_mix(samples: np.ndarray, mixed: np.ndarray | None = None):
+    """(mono float32, note or None) from (frames, channels) samples: the channels' average
+    (`mixed`, when the caller has it already), or, where the channels cancel out in it (one
+    is polarity-inverted, so the average is silent though each channel holds speech), the
+    loudest channel and a note saying so."""
+    samples = np.asarray(samples)
+    if mixed is None:
+        mixed = samples.mean(axis=1, dtype=np.float64).astype(np.float32)
+    if samples.shape[1] < 2:
+        return mixed, None
+    levels = [_rms(samples[:, c]) for c in range(samples.shape[1])]
+    loudest = int(np.argmax(levels))
+    if _rms(mixed) >= CANCELLED_MIX * levels[loudest]:
+        return mixed, None
+    return samples[:, loudest].astype(np.float32), (
+        f"its {samples.shape[1]} channels cancel out when mixed (one is polarity-inverted, "
+        f"so the mix would be silent): the loudest, channel {loudest + 1}, is used")
 
 
 def load_wav_mono(path: str | Path) -> tuple[np.ndarray, int]:

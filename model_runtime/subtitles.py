@@ -18,6 +18,7 @@ import html
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -30,27 +31,14 @@ MAX_WORDS_PER_SECOND = 7.0
 # Timings may overrun the audio by this much (subtitles linger, recognisers round up).
 END_TOLERANCE_S = 0.5
 
-# The text files read, in one place: suffix -> what it holds. The parser dispatch, the
-# folder pairing and every message and help text that lists them come from here.
-TEXT_FORMATS = {".txt": "a transcript", ".srt": "subtitles", ".vtt": "subtitles",
-                ".json": "word timings"}
-TEXT_SUFFIXES = tuple(TEXT_FORMATS)
-SUBTITLE_SUFFIXES = tuple(s for s, kind in TEXT_FORMATS.items() if kind == "subtitles")
-
-
-def described_formats() -> str:
-    """'a transcript (.txt), subtitles (.srt, .vtt) or word timings (.json)'."""
-    kinds = {}
-    for suffix, kind in TEXT_FORMATS.items():
-        kinds.setdefault(kind, []).append(suffix)
-    parts = [f"{kind} ({', '.join(suffixes)})" for kind, suffixes in kinds.items()]
-    return ", ".join(parts[:-1]) + " or " + parts[-1]
-
-
 _TIMESTAMP = r"(?:(\d+):)?(\d{1,2}):(\d{1,2})(?:[.,](\d{1,3}))?"
 _CUE_TIMING = re.compile(rf"^\s*{_TIMESTAMP}\s*-->\s*{_TIMESTAMP}(?=\s|$)")  # then settings
 _TAG = re.compile(r"<[^>]*>|\{\\[^}]*\}")  # <i>, <v Name>, <00:01.000>, {\an8}
-_VTT_SKIPPED_BLOCKS = ("NOTE", "STYLE", "REGION")
+# A WebVTT comment, style or region block: the keyword alone or followed by a space at the
+# block's start, with no cue timing on the next line (then it begins a cue id: "NOTE 1").
+_VTT_SKIPPED_BLOCK = re.compile(r"^(?:NOTE|STYLE|REGION)(?:[ \t]|$)")
+_CUE_NUMBER = re.compile(r"^\s*\d+\s*$")
+_EXPECTED_CUES = "cues like '00:00:01,000 --> 00:00:03,500' followed by their text"
 
 
 @dataclass(frozen=True)
@@ -61,6 +49,7 @@ class TextTrack:
     lines: tuple | None = None       # (start_s, end_s, text), ...
     text: str | None = None
     source: str = "the text"
+    notes: tuple = ()                # what the user should know about how it was read
 
     def request_fields(self) -> dict:
         """The `text` and `line_timings` arguments of `generate.Request`."""
@@ -95,9 +84,8 @@ def _clean_cue_text(lines: list[str]) -> str:
     return " ".join(html.unescape(_TAG.sub("", line)).strip() for line in lines).strip()
 
 
-def parse_subtitles(content: str, source: str = "the subtitles") -> tuple:
-    """SRT or WebVTT text -> ((start_s, end_s, text), ...) sorted by start, empty cues dropped.
-    A cue whose timing cannot be read is an error naming its line: its words would be lost."""
+def _blocks(content: str) -> list:
+    """The runs of non-blank rows, each [(line number, row), ...]."""
     rows = content.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     blocks, current = [], []
     for number, row in enumerate(rows, start=1):
@@ -106,40 +94,130 @@ def parse_subtitles(content: str, source: str = "the subtitles") -> tuple:
         elif current:
             blocks.append(current)
             current = []
-    blocks += [current] if current else []
-    cues = []
-    for block in blocks:
-        if block[0][1].strip().startswith(_VTT_SKIPPED_BLOCKS):
-            continue
-        timing_row = next((i for i, (_, r) in enumerate(block) if "-->" in r), None)
-        if timing_row is None:
-            continue  # the WEBVTT header, a stray cue number, a comment
-        number, row = block[timing_row]
-        where = f"{source}, line {number} ({row.strip()!r})"
-        timing = _CUE_TIMING.match(row)
-        if timing is None:
-            raise S2AGInputError(f"{where}: not a cue timing like '00:00:01,000 --> "
-                                 "00:00:03,500' (no negative times); fix it, or its words "
-                                 "would be lost")
-        g = timing.groups()
-        start, end = _seconds(*g[:4], where), _seconds(*g[4:], where)
-        text = _clean_cue_text([r for _, r in block[timing_row + 1:]])
+    return blocks + ([current] if current else [])
+
+
+def _cue_timing(number: int, row: str, source: str) -> tuple:
+    """(where, start_s, end_s) of a cue's timing row, or an error naming the line."""
+    where = f"{source}, line {number} ({row.strip()!r})"
+    timing = _CUE_TIMING.match(row)
+    if timing is None:
+        raise S2AGInputError(f"{where}: not a cue timing like '00:00:01,000 --> "
+                             "00:00:03,500' (no negative times); fix it, or its words "
+                             "would be lost")
+    g = timing.groups()
+    return where, _seconds(*g[:4], where), _seconds(*g[4:], where)
+
+
+def _timed_lines(cues, source: str, expected: str = _EXPECTED_CUES) -> tuple:
+    """(where, start_s, end_s, text) cues -> ((start_s, end_s, text), ...) sorted by start,
+    those without words dropped; a cue that ends before it starts is an error."""
+    kept = []
+    for where, start, end, text in cues:
         if end == start:
             raise S2AGInputError(f"{where}: the cue starts and ends at the same time; give "
                                  "it the time its words are spoken")
         if end < start:
             raise S2AGInputError(f"{where}: the cue ends before it starts; fix its timing")
         if tokenize(text):
-            cues.append((start, end, text))
-    if not cues:
-        raise S2AGInputError(f"{source} holds no timed lines with words (expected cues like "
-                             "'00:00:01,000 --> 00:00:03,500' followed by their text)")
-    return tuple(sorted(cues, key=lambda c: c[0]))
+            kept.append((start, end, text))
+    if not kept:
+        raise S2AGInputError(f"{source} holds no timed lines with words (expected {expected})")
+    return tuple(sorted(kept, key=lambda c: c[0]))
+
+
+def _lone_cue_number(block: list, following: list) -> bool:
+    """A cue number on its own, its timing after a blank line (or nothing after it)."""
+    return len(block) == 1 and bool(_CUE_NUMBER.match(block[0][1])) and (
+        not following or "-->" in following[0][0][1])
+
+
+def parse_subtitles(content: str, source: str = "the subtitles") -> tuple:
+    """SRT or WebVTT text -> ((start_s, end_s, text), ...) sorted by start, empty cues dropped.
+    A cue whose timing cannot be read is an error naming its line: its words would be lost.
+    Text after a blank line inside a cue stays in the cue; a timing row with no blank line
+    before it starts the next cue (its number, on the row above, is not a word)."""
+    vtt = content.lstrip("\ufeff \t\r\n").startswith("WEBVTT")
+    blocks = _blocks(content)
+    cues = []   # [where, start, end, text rows]
+    for k, block in enumerate(blocks):
+        if vtt and _VTT_SKIPPED_BLOCK.match(block[0][1].strip()) and not (
+                len(block) > 1 and "-->" in block[1][1]):
+            continue
+        first = next((i for i, (_, r) in enumerate(block) if "-->" in r), None)
+        if first is None:   # the WEBVTT header, or words after a blank line inside a cue
+            if cues and not _lone_cue_number(block, blocks[k + 1:]):
+                cues[-1][3].extend(r for _, r in block)
+            continue
+        for j, (number, row) in enumerate(block[first:]):
+            if j and not _CUE_TIMING.match(row):
+                cues[-1][3].append(row)
+                continue
+            if j and cues[-1][3] and _CUE_NUMBER.match(cues[-1][3][-1]):
+                cues[-1][3].pop()   # the number of the cue that starts here
+            cues.append([*_cue_timing(number, row, source), []])
+    return _timed_lines(((w, s, e, _clean_cue_text(rows)) for w, s, e, rows in cues), source)
 
 
 def looks_like_subtitles(content: str) -> bool:
     head = content.lstrip("\ufeff \t\n")
     return head.startswith("WEBVTT") or any(_CUE_TIMING.match(r) for r in head.split("\n")[:8])
+
+
+# YouTube's .sbv: "0:00:00.599,0:00:04.160" then the text, cues apart by blank lines.
+_SBV_STAMP = r"\d+:\d{1,2}:\d{1,2}(?:\.\d{1,3})?"
+_SBV_TIMING = re.compile(rf"^[ \t]*({_SBV_STAMP})[ \t]*,[ \t]*({_SBV_STAMP})[ \t]*$", re.M)
+
+
+def looks_like_sbv(content: str) -> bool:
+    return any(_SBV_TIMING.match(r) for r in content.lstrip("\ufeff \t\r\n").split("\n")[:8])
+
+
+def parse_sbv(content: str, source: str = "the subtitles") -> tuple:
+    """YouTube SBV -> lines: its timing rows written as SRT timings (same line numbers)."""
+    return parse_subtitles(_SBV_TIMING.sub(r"\1 --> \2", content), source)
+
+
+# Advanced SubStation Alpha (.ass, Aegisub): "Dialogue:" rows of the [Events] section, their
+# fields named by its "Format:" row; "{\i1}" overrides and "\N" line breaks in the text.
+_ASS_SECTION = re.compile(r"^[ \t]*\[(?:Script Info|Events|V4\+? Styles)\][ \t]*$",
+                          re.M | re.I)
+_ASS_FORMAT = "layer, start, end, style, name, marginl, marginr, marginv, effect, text"
+_ASS_TIME = re.compile(r"^\s*(\d+):(\d{1,2}):(\d{1,2})(?:\.(\d{1,3}))?\s*$")
+_ASS_CODES = re.compile(r"\{[^}]*\}|\\[Nnh]")
+
+
+def looks_like_ass(content: str) -> bool:
+    return bool(_ASS_SECTION.search(content[:4096]))
+
+
+def parse_ass(content: str, source: str = "the subtitles") -> tuple:
+    """ASS/SSA subtitles -> lines (Comment rows and other sections skipped)."""
+    fields, in_events, cues = _ASS_FORMAT.split(", "), False, []
+    for number, row in enumerate(content.replace("\r\n", "\n").split("\n"), start=1):
+        line = row.strip().lstrip("\ufeff")
+        if line.startswith("["):
+            in_events = line.lower() == "[events]"
+            continue
+        key, _, value = line.partition(":")
+        key = key.strip().lower()
+        if not in_events or key not in ("format", "dialogue"):
+            continue
+        if key == "format":
+            fields = [f.strip().lower() for f in value.split(",")]
+            continue
+        where = f"{source}, line {number} ({line[:60]!r})"
+        entry = dict(zip(fields, value.split(",", len(fields) - 1)))
+        times = [_ASS_TIME.match(entry.get(k, "")) for k in ("start", "end")]
+        if "text" not in entry or not all(times):
+            raise S2AGInputError(f"{where}: not a Dialogue row with the fields of its Format "
+                                 "row (Start and End like 0:00:01.50, the Text last); fix "
+                                 "it, or its words would be lost")
+        start, end = (_seconds(*t.groups(), where) for t in times)
+        text = " ".join(_clean_cue_text([_ASS_CODES.sub(" ", entry["text"])]).split())
+        cues.append((where, start, end, text))
+    return _timed_lines(cues, source, "'Dialogue: 0,0:00:01.00,0:00:03.50,...' rows in an "
+                        "[Events] section")
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,12 +234,31 @@ def _word_entries(data, source: str) -> tuple[list, list]:
     segments = data.get("segments") or []
     if not isinstance(segments, list):
         raise S2AGInputError(f"{source}: 'segments' must be a list")
-    from_segments = [w for seg in segments if isinstance(seg, dict)
-                     for w in (seg.get("words") or [])]
+    segments = [seg for seg in segments if isinstance(seg, dict)]
+    from_segments = []
+    if any(seg.get("words") for seg in segments):
+        # whisperX leaves "words": [] where it cannot align a segment: its text still counts
+        from_segments = [w for seg in segments
+                         for w in (seg.get("words") or _spread_segment(seg, source))]
     words = from_segments or data.get("words") or []
     if not isinstance(words, list):
         raise S2AGInputError(f"{source}: 'words' must be a list")
     return words, segments
+
+
+def _spread_segment(segment: dict, source: str) -> list:
+    """A segment's text as word entries spread over its span, each word's share as long as
+    its letters; without a span, untimed words (they take the previous word's end)."""
+    text = segment.get("text")
+    tokens = tokenize(text) if isinstance(text, str) else []
+    where = f"{source}, the segment at {segment.get('start')!r}"
+    start, end = _number(segment, "start", where), _number(segment, "end", where)
+    if start is None or end is None or end < start:
+        return [{"word": t} for t in tokens]
+    weights = [len(t) for t in tokens]
+    edges = [start + (end - start) * sum(weights[:i]) / max(sum(weights), 1)
+             for i in range(len(tokens) + 1)]
+    return [{"word": t, "start": a, "end": b} for t, a, b in zip(tokens, edges, edges[1:])]
 
 
 def _number(entry: dict, key: str, where: str = ""):
@@ -208,7 +305,7 @@ def parse_word_json(content, source: str = "the word timings") -> TextTrack:
     it has segments without word timings."""
     if isinstance(content, str):
         try:
-            content = json.loads(content)
+            content = json.loads(content.lstrip("\ufeff"))
         except json.JSONDecodeError as exc:
             raise S2AGInputError(f"{source} is not valid JSON ({exc.msg} at line {exc.lineno}); "
                                  "export the word timings again") from None
@@ -240,18 +337,81 @@ def parse_word_json(content, source: str = "the word timings") -> TextTrack:
 # Any source
 
 
-def parse_text_source(content: str, name: str = "") -> TextTrack:
-    """Text of a file or a Blender text block -> TextTrack, by extension, else by content."""
-    source = f"'{name}'" if name else "the text"
-    suffix = Path(name).suffix.lower()
-    stripped = content.lstrip("\ufeff \t\r\n")
-    if suffix == ".json" or (not suffix and stripped[:1] in "{["):
-        return parse_word_json(stripped, source)
-    if suffix in SUBTITLE_SUFFIXES or (suffix != ".txt" and looks_like_subtitles(content)):
-        return TextTrack(lines=parse_subtitles(content, source), source=source)
+def _refuse_rtf(content: str, source: str):
+    raise S2AGInputError(f"{source} is an RTF document (formatted text, as TextEdit and WordPad "
+                         "save it), not plain text: its formatting codes would be read as "
+                         "words; save it as plain text (TextEdit: Format > Make Plain Text; "
+                         "WordPad: Save as > Plain text document) and choose that file")
+
+
+def _plain_text(content: str, source: str) -> TextTrack:
     if not tokenize(content):
         raise S2AGInputError(f"{source} has no words in it; put the spoken text in it")
     return TextTrack(text=content, source=source)
+
+
+def _lines(parse):
+    return lambda content, source: TextTrack(lines=parse(content, source), source=source)
+
+
+@dataclass(frozen=True)
+class TextFormat:
+    """One kind of text file: its suffixes, whether some content holds it (`detect`, for files
+    whose suffix does not say), and its parser (content, source name) -> TextTrack."""
+
+    name: str
+    kind: str            # what it holds, for messages: "subtitles", "a transcript", ...
+    suffixes: tuple
+    detect: Callable[[str], bool]
+    parse: Callable[[str, str], TextTrack]
+
+
+_JSON_START = re.compile(r"^[\[{]\s*(?:[\"{\[\]}\d-]|$)")
+_RTF = TextFormat("RTF", "", (), lambda c: c.startswith("{\\rtf"), _refuse_rtf)
+_PLAIN = TextFormat("plain text", "a transcript", (".txt",), lambda c: True, _plain_text)
+# Detection order: the first whose `detect` says yes reads a file its suffix does not name.
+FORMATS = (
+    _RTF,
+    TextFormat("subtitles", "subtitles", (".srt", ".vtt"), looks_like_subtitles,
+               _lines(parse_subtitles)),
+    TextFormat("YouTube subtitles", "subtitles", (".sbv",), looks_like_sbv, _lines(parse_sbv)),
+    TextFormat("ASS subtitles", "subtitles", (".ass", ".ssa"), looks_like_ass,
+               _lines(parse_ass)),
+    TextFormat("word timings", "word timings", (".json",), lambda c: bool(_JSON_START.match(c)),
+               parse_word_json),
+    _PLAIN,
+)
+# The text files read, in one place: suffix -> what it holds. The folder pairing and every
+# message and help text that lists them come from here.
+TEXT_FORMATS = {suffix: f.kind for f in FORMATS for suffix in f.suffixes}
+TEXT_SUFFIXES = tuple(TEXT_FORMATS)
+
+
+def described_formats() -> str:
+    """'subtitles (.srt, .vtt, .sbv, .ass, .ssa), word timings (.json) or a transcript
+    (.txt)'."""
+    kinds = {}
+    for suffix, kind in TEXT_FORMATS.items():
+        kinds.setdefault(kind, []).append(suffix)
+    parts = [f"{kind} ({', '.join(suffixes)})" for kind, suffixes in kinds.items()]
+    return ", ".join(parts[:-1]) + " or " + parts[-1]
+
+
+def parse_text_source(content: str, name: str = "") -> TextTrack:
+    """Text of a file or a Blender text block -> TextTrack: by its suffix, else (and for a
+    .txt, with a note) by what it holds. RTF is refused whatever its name."""
+    source = f"'{name}'" if name else "the text"
+    suffix = Path(name).suffix.lower()
+    head = content.lstrip("\ufeff \t\r\n")
+    named = next((f for f in FORMATS if suffix in f.suffixes), None)
+    if named not in (None, _PLAIN) and not _RTF.detect(head):
+        return named.parse(content, source)
+    found = next(f for f in FORMATS if f.detect(head))
+    track = found.parse(content, source)
+    if named is _PLAIN and found is not _PLAIN:
+        track = replace(track, notes=(*track.notes, f"{source} holds {found.name}, not plain "
+                                      f"text: it was read as {found.name}"))
+    return track
 
 
 def read_text_file(path) -> TextTrack:
@@ -309,8 +469,14 @@ def check_against_audio(track: TextTrack, duration_s: float) -> TextTrack:
 
 
 def _past_the_end(track: TextTrack, at: float, duration_s: float, verb: str):
+    if duration_s / 10 <= at / 1000 <= duration_s + END_TOLERANCE_S:   # read as ms, it fits
+        hint = ("; its times look like milliseconds (AssemblyAI and some other services write "
+                "them so, Whisper writes seconds): convert them to seconds")
+    elif "text strips" in track.source:
+        hint = " (text strips count from the sound strip's start)"
+    else:
+        hint = ""
     return S2AGInputError(
         f"{track.source}: its last {'line' if verb == 'starts' else 'word'} {verb} at "
         f"{at:.2f} s but the speech ends at {duration_s:.2f} s, so the text is longer than the "
-        "audio; check that the timings belong to this audio (text strips count from the sound "
-        "strip's start)")
+        f"audio; check that the timings belong to this audio{hint}")

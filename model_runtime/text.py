@@ -22,6 +22,9 @@ UTF8_BOM = b"\xef\xbb\xbf"
 
 # Apostrophe look-alikes that people (and word processors) type inside "don't".
 _APOSTROPHES = {"'", "\u2019", "\u2018", "\u02bc", "\u2032", "`"}
+# Invisible marks that web pages and word processors leave inside words ("imme\u00addiate"):
+# the soft hyphen, the zero-width space, the word joiner and a stray BOM. Removed, not spaces.
+_INVISIBLE = dict.fromkeys(map(ord, "\u00ad\u200b\u2060\ufeff"))
 
 
 @dataclass(frozen=True)
@@ -103,7 +106,7 @@ def tokenize(text: str) -> list[str]:
     Unlike it, "don't" keeps its apostrophe (GTC writes "dont"), and digits and non-ASCII
     letters ("café") survive instead of turning into spaces.
     """
-    text = unicodedata.normalize("NFC", text).lower()
+    text = unicodedata.normalize("NFC", text.translate(_INVISIBLE)).lower()
     chars = []
     for i, ch in enumerate(text):
         if not _keep_char(text, i):

@@ -7,6 +7,7 @@ Python imports this folder as a top-level package, where its relative imports ca
 as `bl_ext.<repo>.s2ag`, and the add-on is registered in this process first.
 """
 
+import contextlib
 import importlib
 import importlib.util
 import os
@@ -43,7 +44,8 @@ def _exit_now(status: int) -> None:
     """End the process with the command's status, skipping Python's teardown: bpy 4.2 and 4.5
     as modules can crash there (exit status 139 after a finished run)."""
     for stream in (sys.stdout, sys.stderr):
-        stream.flush()
+        with contextlib.suppress(AttributeError, OSError, ValueError):   # closed, or no reader
+            stream.flush()
     os._exit(status)
 
 

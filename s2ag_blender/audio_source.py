@@ -52,8 +52,9 @@ def sound_strips(scene) -> list:
     return [s for s in sequencer_strips(scene) if s.type == 'SOUND']
 
 
-def _decode_mono(path: str) -> tuple[np.ndarray, int]:
-    """(mono float32 samples, rate) of any file Blender can play."""
+def _decode_mono(path: str) -> tuple[np.ndarray, int, str | None]:
+    """(mono float32 samples, rate, note) of any file Blender can play; channels that cancel
+    out when mixed (one polarity-inverted) give the loudest channel, and the note says so."""
     if not os.path.isfile(path):
         raise S2AGInputError(f"cannot read the audio file {path}: it does not exist; choose a "
                              "sound file (or a sound strip whose file is there) in the S2AG "
@@ -63,12 +64,18 @@ def _decode_mono(path: str) -> tuple[np.ndarray, int]:
         try:
             sound = aud.Sound(path)
             rate = int(sound.specs[0])
-            return np.asarray(sound.rechannel(1).data(), np.float32).reshape(-1), rate
+            mixed, note = np.asarray(sound.rechannel(1).data(), np.float32).reshape(-1), None
+            # Every channel is read only where the mix is quiet (long speech costs memory).
+            if int(sound.specs[1]) > 1 and audio.is_quiet(mixed):
+                mixed, note = audio.mono_mix(np.asarray(sound.data(), np.float32), mixed)
+            return mixed, rate, note
         except Exception as exc:  # aud.error: an unknown or corrupt format
             failure = f"it cannot be decoded ({exc})"
     if path.lower().endswith(".wav"):
         try:
-            return audio.load_wav_mono(path)  # the runtime's reader names a WAV's problem
+            samples, rate = audio.read_wav(path)  # the runtime's reader names a WAV's problem
+            mono, note = audio.mono_mix(samples)
+            return mono, rate, note
         except S2AGInputError:
             raise
         except Exception:  # the stdlib `wave` module trips over some corrupt headers
@@ -90,10 +97,10 @@ def from_file(path: str, start_frame: int) -> Speech:
     if not path:
         raise S2AGInputError("no audio file is chosen; pick a sound file (or a sound strip) in "
                              "the S2AG panel")
-    signal, rate = _decode_mono(path)
+    signal, rate, mix_note = _decode_mono(path)
     return Speech(_checked_16k(signal, rate, f"the audio file {path}"),
                   bpy.path.display_name_from_filepath(path), int(start_frame),
-                  _file_warnings(path))
+                  _file_warnings(path, mix_note))
 
 
 def _strip_path(strip) -> tuple[str, str | None]:
@@ -114,8 +121,8 @@ def from_strip(scene, strip) -> Speech:
     """The part of the strip that plays: trimmed ends and the sound offset respected."""
     path, tmp = _strip_path(strip)
     try:
-        signal, rate = _decode_mono(path)
-        warnings = _file_warnings(path)
+        signal, rate, mix_note = _decode_mono(path)
+        warnings = _file_warnings(path, mix_note)
     finally:
         if tmp:
             os.unlink(tmp)
@@ -129,14 +136,19 @@ def from_strip(scene, strip) -> Speech:
         raise S2AGInputError(f"{what} starts {offset_s:.2f} s into its sound, past the sound's "
                              f"end at {len(signal) / rate:.2f} s, so nothing of it plays; set "
                              "its sound offset (or trim) back within the sound")
-    heard = signal[first:first + int(round(length_s * rate))]
+    if getattr(strip, "frame_offset_end", 0) <= 0:
+        # Not trimmed at its end: it plays its sound to the end. Blender rounds the strip to
+        # whole frames, which cuts up to half a frame off (0.4 s of 1.4 s at 1 fps).
+        heard = signal[first:]
+    else:
+        heard = signal[first:first + int(round(length_s * rate))]
     return Speech(_checked_16k(heard, rate, what), strip.name, int(strip.frame_final_start),
                   warnings)
 
 
-def _file_warnings(path: str) -> tuple:
+def _file_warnings(path: str, mix_note: str | None = None) -> tuple:
     note = audio.wav_truncation(path) if path.lower().endswith(".wav") else None
-    return (note,) if note else ()
+    return tuple(n for n in (note, mix_note and f"{path}: {mix_note}") if n)
 
 
 def gather(scene, settings) -> Speech:

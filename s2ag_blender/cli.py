@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import math
 import os
@@ -87,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="comma-separated, any of blend,bvh,rig_bvh,mp4 (default: blend; "
                           "--demo: all)")
     out.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    out.add_argument("--portable-names", action="store_true",
+                     help="refuse output names that Windows cannot hold (with : * ? \" < > | "
+                     "in them; without this flag they get a warning)")
     out.add_argument("--resolution", default="480x270", help="MP4 size WxH (default 480x270)")
     out.add_argument("--side-by-side", type=int, default=None, metavar="N",
                      help="lay the first N style samples side by side in the MP4 (default 1)")
@@ -154,6 +158,8 @@ class Options:
     fps: tuple | None
     shaping: take_keys.Shaping
     styles: list = field(default_factory=list)   # --side-by-side-styles, as indices
+    notes: list = field(default_factory=list)    # how a folder was paired: in the summary
+    warnings: list = field(default_factory=list)  # said before the batch starts
 
 
 def _fps(value: float | None):
@@ -180,7 +186,7 @@ def _resolution(text: str) -> tuple:
     return w + w % 2, h + h % 2   # H.264 needs even sizes
 
 
-def _pairs(args) -> list:
+def _pairs(args, notes: list) -> list:
     given = [n for n in ("audio", "input_folder", "manifest", "demo") if getattr(args, n)]
     if len(given) != 1:
         raise UsageError("give one input: --audio with --text, --input-folder, --manifest or "
@@ -198,13 +204,20 @@ def _pairs(args) -> list:
                 raise UsageError(f"{flag} {path} {problem}")
         return [batch.Pair(args.audio.stem, args.audio, args.text)]
     if args.input_folder:
-        return batch.pairs_from_folder(args.input_folder)
+        return batch.pairs_from_folder(args.input_folder, notes)
     return batch.pairs_from_manifest(args.manifest)
 
 
 def check_options(args) -> Options:
     resolution, fps = _resolution(args.resolution), _fps(args.fps)
-    pairs = _pairs(args)
+    notes = []
+    pairs = _pairs(args, notes)
+    named = [args.input_folder, args.manifest, args.out, args.blend, args.weights, args.seed_bvh]
+    named += [f for p in pairs for f in (p.audio, p.text)]
+    if bad := batch.not_utf8(p for p in named if p is not None):
+        raise UsageError(f"{', '.join(bad)}: the name is not UTF-8 (it was written in another "
+                         "encoding, such as Latin-1), and Blender opens only UTF-8 names; "
+                         "rename it (convmv -f latin1 -t utf8 renames such files)")
     kinds = [k.strip().replace("-", "_") for k in
              ("blend,bvh,rig_bvh,mp4" if args.demo and args.outputs == "blend"
               else args.outputs).split(",") if k.strip()]
@@ -267,7 +280,17 @@ def check_options(args) -> Options:
     # Never overwrite what we read: the .blend, the seed, the weights, the manifest, speech.
     plan = batch.plan_outputs(pairs, out_dir, kinds, args.overwrite,
                               inputs=(args.blend, args.seed_bvh, args.weights, args.manifest))
-    return Options(args, pairs, kinds, out_dir, plan, resolution, fps, shaping, chosen)
+    warnings = []
+    if unportable := batch.unportable_names(pairs):
+        problem = (f"the output names {', '.join(unportable)} hold characters that Windows "
+                   f"cannot have in a file name ({' '.join(batch.WINDOWS_FORBIDDEN)})")
+        if args.portable_names:
+            raise UsageError(f"{problem}: rename the audio files, or give the pairs other "
+                             "names in a --manifest")
+        warnings.append(f"{problem}: they cannot be copied to Windows as they are (pass "
+                        "--portable-names to refuse such names)")
+    return Options(args, pairs, kinds, out_dir, plan, resolution, fps, shaping, chosen, notes,
+                   warnings)
 
 
 def _check_side_by_side_styles(args, kinds) -> None:
@@ -359,8 +382,11 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
     a = opts.args
     if opts.fps is not None:
         scene.render.fps, scene.render.fps_base = opts.fps
-    speech = (audio_source.from_strip(scene, strip) if strip is not None
-              else audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start))
+    # The whole file, read as a file (the strip would cut it to whole frames, and its messages
+    # would speak of a strip the user never made); the takes are named after the strip.
+    speech = audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start)
+    if strip is not None:
+        speech = dataclasses.replace(speech, name=strip.name)
     return pipeline.Choices(
         obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
         weights_path=str(a.weights.resolve()) if a.weights else "",
@@ -444,7 +470,70 @@ def _export_rig_bvh(obj, path: Path, first: int, last: int) -> None:
                                       frame_start=first, frame_end=last, rotate_mode='NATIVE',
                                       root_transform_only=False)
     if ret != {'FINISHED'} or not path.is_file():
-        raise S2AGInputError(f"Blender's BVH exporter did not write {path.name}")
+        raise batch.OutputFailed(f"Blender's BVH exporter did not write {path.name}")
+
+
+# Data whose file paths a .blend stores: (collection, path property).
+_PATH_DATA = (("images", "filepath"), ("sounds", "filepath"), ("movieclips", "filepath"),
+              ("fonts", "filepath"), ("volumes", "filepath"), ("cache_files", "filepath"),
+              ("texts", "filepath"), ("libraries", "filepath"))
+
+
+def _path_holders():
+    """(owner, property) of every local file path: data-blocks and sequencer strips."""
+    for collection, attr in _PATH_DATA:
+        for owner in getattr(bpy.data, collection, ()):
+            if getattr(owner, "library", None) is None:   # a linked one's is in its library
+                yield owner, attr
+    for scene in bpy.data.scenes:
+        se = scene.sequence_editor
+        for strip in (getattr(se, "strips_all", None) or getattr(se, "sequences_all", ())
+                      if se else ()):
+            for attr in ("filepath", "directory"):   # movie strips; image strips
+                if hasattr(strip, attr):
+                    yield strip, attr
+
+
+def _save_blend(path: Path, final: Path, speech=None) -> None:
+    """Save a copy of the open file at `path` (in the private folder) whose relative paths
+    are right where it ends up, `final`. Blender would make them relative to the folder it
+    saves into, one level below `final`'s; instead every path is made absolute, the relative
+    ones (and, as Blender's preference says, those of a file never saved and the speech)
+    relative to `final`'s folder, saved as they are, and put back afterwards."""
+    holders = list(_path_holders())
+    relative = {i for i, (owner, attr) in enumerate(holders)
+                if (getattr(owner, attr) or "").startswith("//")}
+    if bpy.data.filepath:   # the --blend's own relative paths (textures), against its folder
+        with contextlib.redirect_stdout(io.StringIO()):
+            bpy.ops.file.make_paths_absolute()
+    make_relative = bpy.context.preferences.filepaths.use_relative_paths
+    before, base = [], str(final.parent)
+    for i, (owner, attr) in enumerate(holders):
+        value = getattr(owner, attr)
+        if not value or value.startswith("<"):   # '<builtin>' fonts
+            continue
+        absolute = os.path.normpath(bpy.path.abspath(value))
+        new = absolute
+        if i in relative or (make_relative and (not bpy.data.filepath or owner == speech)):
+            with contextlib.suppress(ValueError):   # another drive: stays absolute
+                new = "//" + Path(os.path.relpath(absolute, base)).as_posix()
+        if attr == "directory" and not new.endswith(("/", "\\")):
+            new += "/"
+        if new != value:
+            before.append((owner, attr, value))
+            setattr(owner, attr, new)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):   # its 'Info: Saved copy as'
+            bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True, check_existing=False,
+                                        relative_remap=False)
+    finally:
+        for owner, attr, value in reversed(before):
+            setattr(owner, attr, value)
+
+
+def scene_frames(seconds: float, rate: float) -> int:
+    """Scene frames that cover the speech: the last one is the frame the speech ends in."""
+    return max(math.ceil(seconds * rate - 1e-6), 1)
 
 
 def run_pair(pair, opts: Options, bar: ProgressBar,
@@ -458,13 +547,16 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     bar.update("reading", 0.0)
     job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name],
                            choices=_choices(scene, obj, pair, opts, strip))
+    sizes = _disk_estimate(opts, pair, job, obj)
+    batch.check_disk(opts.out_dir, sizes)   # before generating: it clearly will not fit
+    needed = sum(sizes.values())
     motion = pipeline.run(job, progress=lambda d, t: bar.update("generating", 0.6 * d / t))
     bar.update("keying", 0.6)
     written = pipeline.write(bpy.context, job, motion)
     rate = audio_source.scene_fps(scene)
     first = job.frame_start
     duration = len(job.request.speech) / job.request.sample_rate
-    last = first + max(int(round(duration * rate)), 1) - 1
+    last = first + scene_frames(duration, rate) - 1
     scene.frame_start, scene.frame_end = first, last
     for w in job.warnings + ([NO_SOUND] if strip is None else []):
         bar.stream.write(f"{bar.label} warning: {w}\n")
@@ -472,47 +564,101 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     finals = opts.plan[pair.name]
     folder = batch.private_folder(opts.out_dir)
     partials = {k: batch.partial_path(p, folder) for k, p in finals.items()}
+    render_s = None
     try:
-        if "bvh" in partials:
-            directions = take_keys.shaped_directions(motion.trimmed(), job.bundle.mean_dir_vec,
-                                                     job.shaping.expressiveness,
-                                                     job.shaping.mirror)[a.sample]
-            bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
-                directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
-        if "rig_bvh" in partials:
-            _export_rig_bvh(obj, partials["rig_bvh"], first, last)
-        if "blend" in partials:
-            bar.update("saving .blend", 0.65)
-            with contextlib.redirect_stdout(io.StringIO()):   # its 'Info: Saved copy as'
-                bpy.ops.wm.save_as_mainfile(filepath=str(partials["blend"]), copy=True,
-                                            check_existing=False)
-        if "mp4" in partials:
-            preview.stage(scene, obj, job.mapping, written, (first, last), opts.resolution,
-                          side_by_side=len(opts.styles) or a.side_by_side,
-                          labels=_style_names(job.bundle, opts.styles) or None)
-            n = last - first + 1
-            t0 = time.perf_counter()
-            with _signals_end_render(lambda: (batch.remove_folder(folder), abort())):
-                preview.render_mp4(scene, partials["mp4"], on_frame=lambda f: bar.update(
-                    "rendering", 0.7 + 0.3 * (f - first + 1) / n))
-            render_s = time.perf_counter() - t0
-            if not partials["mp4"].is_file():
-                raise S2AGInputError("the preview render wrote no video")
+        try:
+            if "bvh" in partials:
+                directions = take_keys.shaped_directions(
+                    motion.trimmed(), job.bundle.mean_dir_vec, job.shaping.expressiveness,
+                    job.shaping.mirror)[a.sample]
+                bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
+                    directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
+            if "rig_bvh" in partials:
+                _export_rig_bvh(obj, partials["rig_bvh"], first, last)
+            if "blend" in partials:
+                bar.update("saving .blend", 0.65)
+                _save_blend(partials["blend"], finals["blend"],
+                            speech=strip.sound if strip is not None else None)
+            if "mp4" in partials:
+                render_s = _render_preview(scene, obj, job, written, (first, last), opts,
+                                           partials["mp4"], bar,
+                                           lambda: (batch.remove_folder(folder), abort()))
+        except Exception as exc:   # ENOSPC, EFBIG: from Python, or in a Blender error's text
+            if batch.is_disk_error(exc):
+                raise batch.disk_full(opts.out_dir, needed) from None
+            raise
+        bar.update("checking", 1.0)
+        batch.check_outputs(partials, opts.out_dir, needed)   # before anything is replaced
         batch.commit(partials, finals, replaceable=finals.values() if a.overwrite else ())
     finally:
         batch.remove_folder(folder)
     info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
             "style": ", ".join(_style_names(job.bundle, opts.styles or job.take_styles[:1])),
             "outputs": {k: str(p) for k, p in finals.items()}}
-    if "mp4" in partials:
+    if render_s is not None:
         info["render_fps"] = (last - first + 1) / render_s
     return info
 
 
+def _render_preview(scene, obj, job, written, frames, opts, path: Path, bar, abort) -> float:
+    """The MP4 preview at `path`; the seconds its render took."""
+    first, last = frames
+    preview.stage(scene, obj, job.mapping, written, frames, opts.resolution,
+                  side_by_side=len(opts.styles) or opts.args.side_by_side,
+                  labels=_style_names(job.bundle, opts.styles) or None)
+    n = last - first + 1
+    t0 = time.perf_counter()
+    with _signals_end_render(abort):
+        preview.render_mp4(scene, path, on_frame=lambda f: bar.update(
+            "rendering", 0.7 + 0.3 * (f - first + 1) / n))
+    if not path.is_file():
+        raise batch.OutputFailed("the preview render wrote no video")
+    return max(time.perf_counter() - t0, 1e-6)
+
+
+def _disk_estimate(opts: Options, pair, job, obj) -> dict:
+    """The least disk space each of the pair's outputs will take (batch.disk_estimate)."""
+    a = opts.args
+    blend_in = a.blend.stat().st_size if a.blend is not None else 0
+    width, height = opts.resolution
+    return batch.disk_estimate(
+        opts.plan[pair.name], len(job.request.speech) / job.request.sample_rate,
+        job.fps[0] / job.fps[1], job.request.n_samples,
+        len({b for b in job.mapping.values() if b}), len(obj.data.bones), width * height,
+        blend_in)
+
+
 # --------------------------------------------------------------------------- main
+
+def _standard_streams() -> None:
+    """Run with stdin, stdout or stderr closed (`>&-`, `2>&-`): the closed ones are opened on
+    the null device, so our messages and Blender's own printing go nowhere instead of
+    failing, and no file opened later takes their place."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+    if sys.stdout is None:
+        sys.stdout = open(os.devnull, "w", encoding="utf-8")
+    if sys.stderr is None:
+        sys.stderr = open(os.devnull, "w", encoding="utf-8")
+
+
+def _reader_gone() -> None:
+    """The reader of stdout went away (`| head`, `| true`): what is left to print goes to the
+    null device, so neither a later print nor the flush at exit fails."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, sys.stdout.fileno())
+    os.close(null)
+
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    _standard_streams()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -523,6 +669,8 @@ def main(argv=None) -> int:
         return 2
     if args.list_styles:
         return _list_styles(args)
+    if hasattr(signal, "SIGXFSZ"):   # past `ulimit -f` a write fails (EFBIG), not the process
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     with _own_lines_only(not args.verbose):
         return _run(args)
 
@@ -563,7 +711,7 @@ def _list_styles(args) -> int:
                   "a style word.")
         sys.stdout.flush()
     except BrokenPipeError:   # piped into `head`: the reader has what it wanted
-        pass
+        _reader_gone()
     return 0
 
 
@@ -576,9 +724,16 @@ def _run(args) -> int:
     except (UsageError, S2AGInputError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    for name in batch.clean_stale(opts.out_dir):
+    stale = batch.clean_stale(opts.out_dir)
+    for name in stale.removed:
         print(f"{PROG}: removed {name}, left by a run that ended without finishing",
               file=sys.stderr)
+    for name in stale.left:
+        print(f"{PROG}: left {name} in {opts.out_dir}: it holds no lock to tell whether the "
+              "run that made it is still going (an older version's, or a file system "
+              "without locks); remove it once no run is writing there", file=sys.stderr)
+    for warning in opts.warnings:
+        print(f"{PROG}: warning: {warning}", file=sys.stderr)
     done = _Progress(opts, time.perf_counter())
 
     def abort():   # a signal while an MP4 renders: the summary, then out (see run_pair)
@@ -609,11 +764,12 @@ def _run_batch(opts: Options, done, abort) -> None:
         t = time.perf_counter()
         try:
             info = run_pair(pair, opts, bar, abort)
-        except (S2AGInputError, UsageError) as exc:
+        except (S2AGInputError, UsageError, batch.OutputFailed) as exc:
             bar.done(f"FAILED: {exc}")
             done.failed.append((pair.name, str(exc)))
-            # a file that appeared meanwhile is a clash with another writer, not bad input
-            done.bad_input = not isinstance(exc, batch.OutputAppeared)
+            # a file that appeared meanwhile is a clash with another writer, and a full disk
+            # or a broken write is no fault of the input: neither is bad input
+            done.bad_input = not isinstance(exc, (batch.OutputAppeared, batch.OutputFailed))
             continue
         except Exception as exc:  # a bug or a Blender error: report it, go on
             import traceback
@@ -644,6 +800,13 @@ class _Progress:
     bad_input: bool = False     # a pair failed on its own inputs (not on a bug)
 
     def report(self) -> None:
+        try:
+            self._print_summary()
+            sys.stdout.flush()
+        except BrokenPipeError:   # `| true`: the outputs are written, the summary unread
+            _reader_gone()
+
+    def _print_summary(self) -> None:
         n = len(self.opts.pairs)
         stopped = (f", interrupted: {n - len(self.results) - len(self.failed)} not done"
                    if self.interrupted else "")
@@ -654,3 +817,5 @@ class _Progress:
                 print(f"  {name}: {kind:8s} {path}")
         for name, reason in self.failed:
             print(f"  {name}: FAILED: {reason}")
+        for note in self.opts.notes:
+            print(f"  note: {note}")

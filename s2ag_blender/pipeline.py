@@ -153,7 +153,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
     speakers = [weights.style_index(bundle, x) for x in (c.styles or [c.style])]
     speech = c.speech
-    warnings = [*speech.warnings, *warnings]
+    warnings = [*speech.warnings, *c.track.notes, *warnings]
     if note := quiet_speech_warning(bundle, speech.samples):
         warnings.append(note)
     track = subtitles.check_against_audio(c.track, speech.duration_s)

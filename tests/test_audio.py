@@ -409,3 +409,16 @@ def test_broken_chunk_size_gives_our_error(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(S2AGInputError, match="broken.wav"):
         audio.load_speech(path)
+
+
+def test_polarity_inverted_stereo_is_not_called_silent(tmp_path):
+    t = np.arange(16000) / 16000
+    speech = 0.3 * np.sin(2 * np.pi * 220 * t) * (1 + np.sin(2 * np.pi * 3 * t))
+    ints = np.round(np.stack([speech, -speech], axis=1) * 32767).astype(np.int64)
+    path = write_pcm(tmp_path / "inverted.wav", ints, 2)
+    samples, rate = audio.load_speech(path)   # not "the audio is silent"
+    assert rate == 16000 and np.sqrt(np.mean(samples ** 2)) > 0.1
+    mono, note = audio.mono_mix(ints / 32768)
+    np.testing.assert_allclose(mono, ints[:, 0] / 32768, atol=1e-7)
+    assert note and "cancel" in note and "channel 1" in note
+    assert audio.mono_mix(np.stack([speech, speech * 0.5], axis=1))[1] is None

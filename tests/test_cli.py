@@ -9,6 +9,9 @@ pair, and every bad input the issue names (exit 2, nothing written).
 """
 
 import csv
+import math
+import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -32,7 +35,8 @@ OPTIONS = ("--audio", "--text", "--input-folder", "--manifest", "--demo", "--ble
            "--side-by-side-styles",
            "--style", "--samples", "--sample", "--seed", "--variation", "--expressiveness",
            "--mirror", "--seed-bvh", "--seed-bvh-frame", "--model", "--weights", "--engine", "--verbose",
-           "--list-styles", "--start-from", "--blend-in", "--return-to-start", "--blend-out")
+           "--list-styles", "--start-from", "--blend-in", "--return-to-start", "--blend-out",
+           "--portable-names")
 
 
 def _wav_seconds(path) -> float:
@@ -125,8 +129,10 @@ def test_mp4_lasts_as_long_as_the_speech_and_carries_it(single):
     assert video["r_frame_rate"] == "30/1"
     assert sound["codec_name"] == "aac"
     seconds = _wav_seconds(audio)
-    assert abs(float(video["duration"]) - seconds) <= 1 / 30 + 1e-6, (video, seconds)
-    assert abs(float(sound["duration"]) - seconds) <= 1 / 30 + 1e-6, (sound, seconds)
+    # The frames cover the speech (the last one is the frame it ends in); the sound track
+    # lasts as long as the video, give or take the AAC encoder's padding.
+    assert 0 <= float(video["duration"]) - seconds <= 1 / 30 + 1e-6, (video, seconds)
+    assert abs(float(sound["duration"]) - float(video["duration"])) <= 1 / 30, (sound, video)
 
 
 def test_mp4_frames_change_where_the_arms_move(single, read_back):
@@ -150,7 +156,7 @@ def test_blend_holds_the_keyed_rig_and_the_speech(single, read_back):
     assert "LJ001-0004" in read_back["action"] and read_back["action"].endswith(" take 0")
     assert read_back["rate"] == 30
     assert read_back["sound_strips"] == [str(audio.resolve())]
-    expected_last = read_back["first"] + round(_wav_seconds(audio) * 30) - 1
+    expected_last = read_back["first"] + math.ceil(_wav_seconds(audio) * 30) - 1
     assert read_back["last"] == expected_last
 
 
@@ -529,3 +535,166 @@ def test_a_name_near_the_file_system_limit_is_written(env, data_dir, tmp_path):
                    "--out", out, "--outputs", "bvh,blend", "--samples", "1", "--engine", "numpy")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert sorted(p.name for p in out.iterdir()) == [f"{name}.blend", f"{name}.bvh"]
+
+
+_RIG_WITH_TEXTURE = """
+import sys, bpy
+sys.path.insert(0, sys.argv[3])
+from keyframes_bpy_helper import rigify_style
+bpy.ops.wm.read_homefile(use_empty=True)
+bpy.context.view_layer.objects.active = rigify_style()
+image = bpy.data.images.new("skin", 4, 4)
+image.filepath_raw = sys.argv[2]
+image.file_format = "PNG"
+image.save()
+image.use_fake_user = True
+bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])   # stores the texture as //tex/skin.png
+"""
+
+
+def _clip(source, path, seconds):
+    """The first `seconds` of a WAV file."""
+    with wave.open(str(source)) as w:
+        params, frames = w.getparams(), w.readframes(int(seconds * w.getframerate()))
+    with wave.open(str(path), "wb") as w:
+        w.setparams(params)
+        w.writeframes(frames)
+
+
+def test_saved_blends_keep_their_paths_and_the_keys_reach_the_end_at_1_fps(env, data_dir,
+                                                                           tmp_path):
+    """Issue 26, items 2 and 9: the .blend is saved in the private run folder and moved up,
+    and its relative paths (the speech, a --blend's texture) pointed one folder too high; at
+    --fps 1 a 1.4 s clip was read as 1.0 s (its strip rounded to one frame) and keyed to 1 s."""
+    installed, profile = env
+    out = tmp_path / "out"
+    out.mkdir()
+    source = data_dir / LJ / "LJ001-0002.wav"
+    for where in (out / "near", tmp_path / "up"):          # beside the outputs, above them
+        _clip(source, where.with_suffix(".wav"), 1.4)
+        where.with_suffix(".txt").write_text("in being comparatively")
+    (tmp_path / "m.csv").write_text("audio,text\nout/near.wav,out/near.txt\nup.wav,up.txt\n")
+    proc = run_cli(installed, profile, "--manifest", tmp_path / "m.csv", "--out", out,
+                   "--outputs", "blend,bvh", "--fps", "1", "--samples", "1", "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (tmp_path / "rigs" / "tex").mkdir(parents=True)
+    rig = tmp_path / "rigs" / "rig.blend"
+    subprocess.run([sys.executable, "-I", "-c", _RIG_WITH_TEXTURE, str(rig),
+                    str(tmp_path / "rigs" / "tex" / "skin.png"), str(HERE)], check=True,
+                   env=profile_env(profile), capture_output=True, timeout=120)
+    textured = tmp_path / "textured"
+    textured.mkdir()
+    proc = run_cli(installed, profile, "--audio", tmp_path / "up.wav", "--text",
+                   tmp_path / "up.txt", "--blend", rig, "--out", textured, "--samples", "1",
+                   "--engine", "numpy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    blends = (out / "near.blend", out / "up.blend", textured / "up.blend")
+    result, _ = run_driver(HERE / "cli_paths_driver.py", blends[0], tmp_path, *blends[1:])
+    stored = {name: [p for p, _ in result[str(b)]["paths"] if p.startswith("//")]
+              for name, b in zip(("near", "up", "textured"), blends)}
+    assert stored == {"near": ["//near.wav"], "up": ["//../up.wav"],
+                      "textured": ["//../rigs/tex/skin.png", "//../up.wav"]}, stored
+    for b in blends:
+        assert all(ok for _, ok in result[str(b)]["paths"]), result[str(b)]
+    near = result[str(blends[0])]
+    assert near["rate"] == 1 and near["frames"][1] - near["frames"][0] + 1 == 2   # 0 to 2 s
+    assert near["keys"][1] - near["keys"][0] >= 1.4 - 1 / 15   # the speech's last frame
+    for name in ("near", "up"):   # 1.4 s at the model's 15 fps, as at any scene rate
+        assert bvh.read_bvh(out / f"{name}.bvh").frames.shape[0] == 21
+
+
+def _run_limited(installed, profile, file_limit, *args):
+    """`run_cli` under `ulimit -f`: no file may grow past `file_limit` bytes."""
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_limit, file_limit))
+    return subprocess.run([sys.executable, "-m", "s2ag_blender", *map(str, args)],
+                          cwd=installed, env=profile_env(profile), capture_output=True,
+                          text=True, timeout=600, stdin=subprocess.DEVNULL, preexec_fn=limit)
+
+
+@pytest.mark.skipif(os.name == "nt", reason="ulimit -f")
+def test_a_full_disk_fails_with_exit_1_and_replaces_nothing(env, data_dir, tmp_path):
+    """Issue 26, item 3: under `ulimit -f 100` the .blend was cut at 102,400 bytes, reported
+    done (exit 0), and replaced the good file with --overwrite."""
+    installed, profile = env
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    out = tmp_path / "out"
+    out.mkdir()
+    good = out / "LJ001-0002.blend"
+    good.write_bytes(b"the user's good file")
+    args = ("--audio", audio, "--text", audio.with_suffix(".txt"), "--out", out, "--outputs",
+            "blend", "--overwrite", "--engine", "numpy")
+    # 100 kB: refused before anything is generated (the take needs about 270 kB); 200 kB:
+    # passes the estimate, and the .blend is caught cut short before it replaces anything.
+    for limit in (100 * 1024, 200 * 1024):
+        proc = _run_limited(installed, profile, limit, *args)
+        assert proc.returncode == 1, proc.stdout + proc.stderr
+        assert "FAILED: the disk is full: 0." in proc.stdout, proc.stdout
+        assert "MB needed, 0.10 MB free" in proc.stdout or limit > 102_400, proc.stdout
+        assert "Traceback" not in proc.stderr, proc.stderr
+        assert good.read_bytes() == b"the user's good file"
+        assert sorted(p.name for p in out.iterdir()) == ["LJ001-0002.blend"]
+
+
+def _cli(installed, profile, *args, **streams) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "s2ag_blender", *map(str, args)],
+                            cwd=installed, env=profile_env(profile), stdin=subprocess.DEVNULL,
+                            text=True, **streams)
+
+
+def test_closed_or_unread_streams_end_quietly_with_the_runs_status(env, data_dir, tmp_path):
+    """Issue 26, item 7: `| true` gave a BrokenPipeError traceback and exit 120, `>&-` an
+    AttributeError, `2>&-` exit 1 and no message anywhere."""
+    installed, profile = env
+    audio = data_dir / LJ / "LJ001-0002.wav"
+    args = ("--audio", audio, "--text", audio.with_suffix(".txt"), "--out", tmp_path,
+            "--outputs", "bvh", "--samples", "1", "--engine", "numpy", "--overwrite")
+    unread = _cli(installed, profile, *args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    unread.stdout.close()   # `| true`: the reader is gone before the summary comes
+    assert unread.wait(timeout=600) == 0
+    assert "Traceback" not in unread.stderr.read()
+    for fd in (1, 2):   # `>&-`, `2>&-`
+        closed = _cli(installed, profile, *args, stdout=subprocess.PIPE,
+                      stderr=subprocess.PIPE, preexec_fn=lambda fd=fd: os.close(fd))
+        out, err = closed.communicate(timeout=600)
+        assert closed.returncode == 0, (fd, out, err)
+        assert "Traceback" not in out + err
+    assert (tmp_path / "LJ001-0002.bvh").is_file()
+
+
+def test_names_blender_or_windows_cannot_hold_exit_2(env, data_dir, tmp_path):
+    """Issue 26, item 7: a Latin-1 file name gave a traceback and exit 1; names with : * ? "
+    < > | were written without a word."""
+    installed, profile = env
+    source = data_dir / LJ / "LJ001-0002.wav"
+    text = source.with_suffix(".txt")
+    latin1 = tmp_path / os.fsdecode(b"caf\xe9.wav")
+    shutil.copy(source, latin1)
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = run_cli(installed, profile, "--audio", latin1, "--text", text, "--out", out)
+    assert proc.returncode == 2 and "not UTF-8" in proc.stderr, proc.stdout + proc.stderr
+    colon = tmp_path / "take: 1.wav"
+    shutil.copy(source, colon)
+    proc = run_cli(installed, profile, "--audio", colon, "--text", text, "--out", out,
+                   "--outputs", "bvh", "--portable-names")
+    assert proc.returncode == 2 and "Windows cannot" in proc.stderr, proc.stderr
+    assert list(out.iterdir()) == []
+
+
+def test_a_short_file_is_named_as_the_audio_file_with_its_own_length(env, data_dir, tmp_path):
+    """Issue 26, item 8: a 50 ms file was 'the sound strip ...: only 42 ms long' (its strip
+    cut to whole frames, a strip the user never made)."""
+    installed, profile = env
+    short = tmp_path / "short.wav"
+    with wave.open(str(short), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(16000)
+        w.writeframes((np.sin(np.arange(800) * 0.3) * 10000).astype("<i2").tobytes())
+    text = data_dir / LJ / "LJ001-0002.txt"
+    proc = run_cli(installed, profile, "--audio", short, "--text", text, "--out", tmp_path,
+                   "--outputs", "bvh")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "the audio file" in proc.stdout and "50 ms long" in proc.stdout, proc.stdout
+    assert "strip" not in proc.stdout + proc.stderr

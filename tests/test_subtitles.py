@@ -185,13 +185,128 @@ def test_one_list_of_text_formats_serves_dispatch_pairing_and_messages():
     described = subtitles.described_formats()
     assert all(s in described for s in subtitles.TEXT_FORMATS)
     assert batch.TEXT_SUFFIXES is subtitles.TEXT_SUFFIXES
-    samples = {"a transcript": "hello there", "subtitles": "1\n00:00:00,000 --> 00:00:01,000\n"
-               "hello there\n", "word timings": '[{"word": "hello", "start": 0, "end": 0.4}]'}
+    samples = {".txt": "hello there", ".srt": "1\n00:00:00,000 --> 00:00:01,000\nhello there\n",
+               ".vtt": "WEBVTT\n\n00:00.000 --> 00:01.000\nhello there\n",
+               ".sbv": "0:00:00.000,0:00:01.000\nhello there\n",
+               ".ass": "[Events]\nDialogue: 0,0:00:00.00,0:00:01.00,Default,,0,0,0,,hello there\n",
+               ".json": '[{"word": "hello", "start": 0, "end": 0.4}]'}
+    samples[".ssa"] = samples[".ass"]
     for suffix, kind in subtitles.TEXT_FORMATS.items():
-        content = samples[kind]
-        if suffix == ".vtt":
-            content = "WEBVTT\n\n00:00.000 --> 00:01.000\nhello there\n"
+        content = samples[suffix]
         track = subtitles.parse_text_source(content, "clip" + suffix)
         shape = {"a transcript": track.text, "subtitles": track.lines,
                  "word timings": track.words}[kind]
         assert shape, suffix
+
+
+# --------------------------------------------------------------------------- files as people have them
+
+def test_a_whisperx_segment_without_words_keeps_its_text_within_its_times():
+    data = {"segments": [
+        {"start": 0.0, "end": 1.0, "text": " Hello there.",
+         "words": [{"word": "Hello", "start": 0.1, "end": 0.4},
+                   {"word": "there.", "start": 0.45, "end": 0.9}]},
+        {"start": 1.0, "end": 3.0, "text": " one two three four", "words": []}]}
+    words = subtitles.parse_word_json(data).words
+    assert [w.word for w in words] == ["hello", "there", "one", "two", "three", "four"]
+    spread = words[2:]
+    assert spread[0].start == 1.0 and spread[-1].end == 3.0
+    assert all(a.end <= b.start + 1e-9 for a, b in zip(spread, spread[1:]))
+
+
+def test_a_blank_line_inside_an_srt_cue_keeps_its_second_line():
+    srt = ("1\n00:00:00,000 --> 00:00:02,000\nfirst line\n\nsecond line\n\n"
+           "2\n00:00:02,000 --> 00:00:03,000\nnext cue\n")
+    assert subtitles.parse_subtitles(srt) == ((0.0, 2.0, "first line second line"),
+                                              (2.0, 3.0, "next cue"))
+
+
+@pytest.mark.parametrize("content", [
+    "1\n00:00:00,000 --> 00:00:01,000\nhello there\n2\n00:00:01,000 --> 00:00:02,000\n"
+    "general kenobi\n",
+    "WEBVTT\n00:00.000 --> 00:01.000\nhello there\n00:01.000 --> 00:02.000\ngeneral kenobi\n",
+])
+def test_cues_without_a_blank_line_between_them_stay_apart(content):
+    assert subtitles.parse_subtitles(content) == ((0.0, 1.0, "hello there"),
+                                                  (1.0, 2.0, "general kenobi"))
+
+
+def test_an_rtf_file_is_refused_with_save_as_plain_text():
+    rtf = ("{\\rtf1\\ansi\\ansicpg1252\\cocoartf2639\n{\\fonttbl\\f0\\fswiss Helvetica;}\n"
+           "\\f0\\fs24 \\cf0 and mister john dashwood}")
+    for name in ("talk.rtf", "talk.txt", ""):
+        with pytest.raises(S2AGInputError, match="RTF.*save it as plain text"):
+            subtitles.parse_text_source(rtf, name)
+
+
+SBV = """0:00:00.200,0:00:02.210
+and mister John Dashwood, had then
+
+0:00:02.250,0:00:04.000
+leisure to consider
+"""
+
+ASS = """[Script Info]
+Title: talk
+ScriptType: v4.00+
+
+[V4+ Styles]
+Format: Name, Fontname, Fontsize
+Style: Default,Arial,20
+
+[Events]
+Format: Layer, Start, End, Style, Name, MarginL, MarginR, MarginV, Effect, Text
+Dialogue: 0,0:00:00.20,0:00:02.21,Default,,0,0,0,,{\\i1}and mister John{\\i0}\\NDashwood, had then
+Comment: 0,0:00:01.00,0:00:02.00,Default,,0,0,0,,not spoken
+Dialogue: 0,0:00:02.25,0:00:04.00,Default,,0,0,0,,leisure to consider
+"""
+
+
+@pytest.mark.parametrize("content, name", [(SBV, "talk.sbv"), (SBV, ""), (ASS, "talk.ass"),
+                                           (ASS, "Text")])
+def test_youtube_sbv_and_ass_subtitles_are_read_as_cues(content, name):
+    track = subtitles.parse_text_source(content, name)
+    assert track.lines == ((0.2, 2.21, "and mister John Dashwood, had then"),
+                           (2.25, 4.0, "leisure to consider"))
+
+
+def test_a_txt_holding_srt_is_read_as_srt_with_a_note():
+    track = subtitles.parse_text_source(SRT, "talk.txt")
+    assert track.lines == ((0.2, 2.21, "and mister John Dashwood had then"),
+                           (2.25, 4.0, "leisure to consider"))
+    assert any("talk.txt" in n and "subtitles" in n for n in track.notes), track.notes
+    assert subtitles.parse_text_source("just words", "plain.txt").notes == ()
+
+
+def test_vtt_cue_ids_that_begin_with_note_or_style_are_cues():
+    vtt = ("WEBVTT\n\nNOTE a real comment\nspanning two lines\n\n"
+           "NOTE 1\n00:00.000 --> 00:01.000\nhello there\n\n"
+           "STYLE-intro\n00:01.000 --> 00:02.000\ngeneral kenobi\n\n"
+           "NOTEBOOK\n00:02.000 --> 00:03.000\nyou are a bold one\n\n"
+           "STYLE\n::cue { color: yellow }\n")
+    assert subtitles.parse_subtitles(vtt) == ((0.0, 1.0, "hello there"),
+                                              (1.0, 2.0, "general kenobi"),
+                                              (2.0, 3.0, "you are a bold one"))
+
+
+def test_word_times_in_milliseconds_get_a_hint_about_units():
+    assembly = {"text": "hello there", "words": [
+        {"text": "hello", "start": 250, "end": 650, "confidence": 0.9},
+        {"text": "there", "start": 700, "end": 1100, "confidence": 0.9}]}
+    track = subtitles.parse_text_source(json.dumps(assembly), "talk.json")
+    with pytest.raises(S2AGInputError, match="milliseconds"):
+        subtitles.check_against_audio(track, 1.5)
+    late = subtitles.parse_word_json({"words": [{"word": "a", "start": 0, "end": 9.0}]})
+    with pytest.raises(S2AGInputError) as info:
+        subtitles.check_against_audio(late, 7.1)
+    assert "milliseconds" not in str(info.value)
+
+
+def test_file_text_past_the_end_does_not_speak_of_strips():
+    track = subtitles.parse_text_source(SRT, "talk.srt")
+    with pytest.raises(S2AGInputError) as info:
+        subtitles.check_against_audio(track, 2.0)
+    assert "longer than the audio" in str(info.value) and "strip" not in str(info.value)
+    strips = subtitles.lines_track([(0.0, 1.0, "a"), (3.0, 4.0, "b")])
+    with pytest.raises(S2AGInputError, match="text strips count from the sound strip"):
+        subtitles.check_against_audio(strips, 2.0)

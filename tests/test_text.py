@@ -73,6 +73,8 @@ def test_read_transcript_missing_file(tmp_path):
     ("...?! -- ;", []),
     ("", []),
     ("line one\nline\ttwo", ["line", "one", "line", "two"]),
+    ("imme\u00addiate", ["immediate"]),  # a soft hyphen (word processors, web pages)
+    ("imme\u200bdiate zero\u2060width\ufeff", ["immediate", "zerowidth"]),  # invisible
 ])
 def test_tokenize(text, tokens):
     assert tokenize(text) == tokens
