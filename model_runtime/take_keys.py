@@ -92,6 +92,25 @@ def eased(turns: dict, weights: np.ndarray) -> dict:
     return out
 
 
+def key_count(n_src: int, rate: float) -> int:
+    """Scene keys for a take of `n_src` model frames: up to the first scene frame at or past
+    the last model frame, so the last key reaches the end of the speech at any rate (a 1.4 s
+    take at 1 fps is keyed at 0, 1 and 2 s, not at 0 and 1 s only)."""
+    if n_src < 1:
+        raise S2AGInputError("the take has no frames")
+    return int(np.ceil((n_src - 1) * rate / MODEL_FPS - 1e-9)) + 1
+
+
+def _held_to(directions: np.ndarray, n_keys: int, rate: float) -> np.ndarray:
+    """(K, F, 9, 3) directions with the last frame held for as long as `n_keys` scene keys
+    need (resampling keys no scene frame past the source's last frame)."""
+    need = int(np.ceil((n_keys - 1) * MODEL_FPS / rate - 1e-9)) + 1
+    if need <= directions.shape[1]:
+        return directions
+    held = np.repeat(directions[:, -1:], need - directions.shape[1], axis=1)
+    return np.concatenate([directions, held], axis=1)
+
+
 def solve_takes(probed: retarget.RigRest, mapping: dict, frame: np.ndarray, base_quats: dict,
                 dir_vec: np.ndarray, mean_dir_vec, shaping: Shaping, rate: float):
     """Yield (take index, {bone: (N, 4) float32 whole local rotations at the scene rate}).
@@ -104,13 +123,15 @@ def solve_takes(probed: retarget.RigRest, mapping: dict, frame: np.ndarray, base
     directions = shaped_directions(dir_vec, mean_dir_vec, shaping.expressiveness,
                                    shaping.mirror)
     k, n_src = directions.shape[:2]
-    weights = ease_weights(retarget.scene_frame_count(n_src, MODEL_FPS, rate), rate,
-                           shaping.blend_in_s, shaping.blend_out_s)
+    n_keys = key_count(n_src, rate)
+    directions = _held_to(directions, n_keys, rate)
+    weights = ease_weights(n_keys, rate, shaping.blend_in_s, shaping.blend_out_s)
     group = max(1, int(RETARGET_FRAMES // max(n_src * rate / MODEL_FPS, 1.0)))
     for first in range(0, k, group):
         part = directions[first:first + group]
         turns = retarget.retarget_ted(probed, mapping, part.reshape(part.shape[:2] + (27,)),
                                       None, frame, MODEL_FPS, rate)
+        turns = {bone: q[..., :n_keys, :] for bone, q in turns.items()}
         if not np.all(weights == 1.0):
             turns = eased(turns, weights)
         quats = retarget.compose_on_current(base_quats, turns)

@@ -426,8 +426,9 @@ def test_a_link_planted_in_the_output_folder_is_never_followed(env, data_dir, tm
     victim.write_text("not yours to overwrite")
     for name in ("LJ001-0002.blend@", ".LJ001-0002.bvh.partial", "LJ001-0002.blend1"):
         (out / name).symlink_to(victim)
-    stale = out / ".s2ag-run-999999999-dead"          # beyond any pid: its process is gone
+    stale = out / ".s2ag-run-999999999-dead"          # its run is gone: no one holds its lock
     stale.mkdir()
+    (stale / ".lock").touch()
     (stale / "LJ001-0002.mp4").write_bytes(b"half a video")
     audio = data_dir / LJ / "LJ001-0002.wav"
     proc = run_cli(installed, profile, "--audio", audio, "--text", audio.with_suffix(".txt"),

@@ -68,7 +68,7 @@ def test_t_pose_and_a_pose_rigs_agree_after_the_blend_and_start_and_end_at_their
     rigs = {arms: humanoid(arms) for arms in ("T", "A")}
     keys = {arms: _solve(rig, ted, shaping) for arms, rig in rigs.items()}
     n = len(keys["T"]["upper_arm.L"])
-    assert n == retarget.scene_frame_count(60, 15, RATE)
+    assert n == take_keys.key_count(60, RATE)
     rest = {arms: _directions(rig, {}, 0) for arms, rig in rigs.items()}
     for arms, rig in rigs.items():        # the first and last keys are the rig's own pose
         for f in (0, n - 1):
@@ -80,3 +80,23 @@ def test_t_pose_and_a_pose_rigs_agree_after_the_blend_and_start_and_end_at_their
     plain = _solve(rigs["A"], ted, take_keys.Shaping(blend_in_s=0.0))
     for f in (12, 30, n - 13):
         np.testing.assert_allclose(keys["A"]["forearm.L"][f], plain["forearm.L"][f], atol=1e-6)
+
+
+@pytest.mark.parametrize("rate, keys", [(1, 3), (2, 4), (10, 15), (23.976, 33), (24, 33),
+                                        (30, 41)])
+def test_the_last_key_reaches_the_end_of_the_speech_at_any_rate(rate, keys):
+    """21 model frames (1.4 s of speech): at 1 fps the keys were at 0 and 1 s only, so the
+    take stopped 0.33 s before its last generated frame."""
+    ted = ted_motion(21, seed=5).reshape(21, 27)
+    rig = humanoid("A")
+    frame = retarget.character_frame(rig, MAPPING)
+    base = {b: retarget.IDENTITY for b in MAPPING.values()}
+    (_, got), = take_keys.solve_takes(rig, MAPPING, frame, base, ted[None], TED_MEAN_DIR_VEC,
+                                      take_keys.Shaping(blend_in_s=0.0), rate)
+    n = len(got["upper_arm.L"])
+    assert n == keys == take_keys.key_count(21, rate)
+    assert (n - 1) / rate >= 20 / 15 - 1e-9 > (n - 2) / rate   # the first key past the end
+    last, = take_keys.solve_takes(rig, MAPPING, frame, base, ted[None, -1:], TED_MEAN_DIR_VEC,
+                                  take_keys.Shaping(blend_in_s=0.0), rate)
+    for bone, q in got.items():                  # the last key holds the last generated pose
+        assert abs(abs(float(np.dot(q[-1], last[1][bone][0]))) - 1) < 1e-5
