@@ -19,7 +19,7 @@ from .synthesis import Motion, Style
 from .text import Vocab, as_timed_word, tokenize
 from .weights import ModelBundle
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parent / "models"
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 # The bundled models by name: the paper's S2AG (the default), and its "w/o MFCC" ablation
 # (GTC's raw-waveform audio encoder), which on our corpus follows the speech more closely.

@@ -27,8 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = ("__init__.py", "blender_manifest.toml", "LICENSE", "README.md", "model_runtime",
            "s2ag_blender")
-WEIGHTS = ("model_runtime/weights/s2ag_compact.safetensors",
-           "model_runtime/weights/s2ag_compact_raw_wave.safetensors")
+WEIGHTS = ("model_runtime/models/s2ag_compact.safetensors",
+           "model_runtime/models/s2ag_compact_raw_wave.safetensors")
 PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
 
 
