@@ -110,7 +110,7 @@ bench: venv
 # Does the bundled model follow the speech? Its gesture figures and the rule baseline's on the
 # shared speech, every style, 8 takes (about 10 minutes on 2 cores).
 figures: venv
-	$(PY) -m model_runtime.training.evaluation.gesture_figures --model bundled=model_runtime/models/s2ag_compact.safetensors --rules --expressiveness 2 --out out/figures
+	$(PY) -m model_runtime.training.evaluation.gesture_figures --model bundled=$$($(PY) -m model_runtime.bundled s2ag) --rules --expressiveness 2 --out out/figures
 
 extension: venv
 	$(PY) tools/build_extension.py --out "$(DIST)"

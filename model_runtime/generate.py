@@ -12,20 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from . import align, audio, backend, synthesis
+from . import align, audio, backend, bundled, synthesis
 from .timing import SAMPLE_RATE
 from .errors import S2AGInputError
 from .synthesis import Motion, Style
 from .text import Vocab, as_timed_word, tokenize
 from .weights import ModelBundle
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "models"
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
-# The bundled models by name: the paper's S2AG (the default), and its "w/o MFCC" ablation
-# (GTC's raw-waveform audio encoder), which on our corpus follows the speech more closely.
-BUNDLED_WEIGHTS = {"s2ag": WEIGHTS_DIR / "s2ag_compact.safetensors",
-                   "raw_wave": WEIGHTS_DIR / "s2ag_compact_raw_wave.safetensors"}
-DEFAULT_MODEL = "s2ag"
+# The bundled models' files by name (the list is `bundled.MODELS`).
+BUNDLED_WEIGHTS = {m.name: m.path for m in bundled.MODELS}
+DEFAULT_MODEL = bundled.DEFAULT_MODEL
 # The bundled weights' default style (styles.default_style: d2-hdrC/normal), the panel's
 # default; a test checks it against the weights.
 BUNDLED_DEFAULT_STYLE = 20

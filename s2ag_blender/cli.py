@@ -29,10 +29,10 @@ from pathlib import Path
 
 import bpy
 
-from ..model_runtime import batch, bvh, styles, subtitles, take_keys, weights
+from ..model_runtime import batch, bundled, bvh, styles, subtitles, take_keys, weights
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
-from ..model_runtime.generate import BUNDLED_WEIGHTS, DEFAULT_MODEL
+from ..model_runtime.generate import DEFAULT_MODEL
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -133,10 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "BVH (default: the model's own talking pose)")
     sty.add_argument("--seed-bvh-frame", type=int, help="its frame (default 0)")
     mdl = ap.add_argument_group("model")
-    mdl.add_argument("--model", choices=tuple(BUNDLED_WEIGHTS), default=None,
-                     help="the bundled model: s2ag, the paper's (default), or raw_wave, its "
-                     "w/o-MFCC ablation, which follows the speech's loudness more closely "
-                     "(and moves little on quiet recordings)")
+    mdl.add_argument("--model", choices=bundled.NAMES, default=None,
+                     help=f"the bundled model: {bundled.described()}")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
                      "checkpoint; default: the bundled --model)")
     mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"),

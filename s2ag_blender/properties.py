@@ -12,7 +12,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
 
-from ..model_runtime import styles
+from ..model_runtime import bundled, styles
 from ..model_runtime.generate import BUNDLED_DEFAULT_STYLE
 from ..model_runtime.subtitles import described_formats
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -146,11 +146,9 @@ class S2AG_Settings(bpy.types.PropertyGroup):
 
     # --- model and output
     model: EnumProperty(
-        name="Model", default='s2ag',
-        items=(('s2ag', "S2AG", "The paper's model (MFCC audio encoder)"),
-               ('raw_wave', "S2AG Raw Wave", "The paper's w/o-MFCC ablation (a raw-waveform "
-                "audio encoder): follows the speech's loudness more closely, but moves little "
-                "on quiet recordings")),
+        name="Model", default=bundled.DEFAULT_MODEL,
+        items=tuple((m.name, m.label, m.description[0].upper() + m.description[1:])
+                    for m in bundled.MODELS),
         description="The bundled model, used when no Weights file is chosen")
     weights_path: StringProperty(name="Weights", subtype='FILE_PATH',
                                  description="A .safetensors weights file or the authors' "

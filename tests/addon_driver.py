@@ -440,7 +440,8 @@ def bundled_models(bpy, r, weights):
     settings.weights_path = ""
     settings.style, settings.n_samples, settings.variation = "0", 1, 0.0
     keys = {}
-    for model in ('s2ag', 'raw_wave'):
+    models = importlib.import_module(f"{MODULE}.model_runtime.bundled")
+    for model in models.NAMES:
         settings.model = model
         before = {a.name for a in bpy.data.actions}
         result, error = _call(bpy.ops.s2ag.animate)
@@ -448,9 +449,10 @@ def bundled_models(bpy, r, weights):
         r[f"model_{model}"] = [result, error, len(new)]
         if new:
             keys[model] = _quaternion_keys(new[0])
-    if len(keys) == 2 and keys["s2ag"].shape == keys["raw_wave"].shape:
-        r["models_key_difference"] = float(np.abs(keys["s2ag"] - keys["raw_wave"]).max())
-    settings.model, settings.weights_path = 's2ag', weights
+    first, second = (keys.get(m) for m in models.NAMES[:2])
+    if first is not None and second is not None and first.shape == second.shape:
+        r["models_key_difference"] = float(np.abs(first - second).max())
+    settings.model, settings.weights_path = models.DEFAULT_MODEL, weights
     settings.style, settings.n_samples, settings.variation = "0", 8, 1.0
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from addon_support import build_zip, run_driver
 
+from model_runtime import bundled
 from model_runtime.generate import ASSETS_DIR
 from model_runtime.text import read_transcript
 from model_runtime.untrained import untrained_bundle
@@ -184,7 +185,7 @@ def test_style_picker_lists_the_weights_styles_and_names_the_takes(run):
 def test_the_model_picks_a_bundled_model_when_no_weights_file_is_chosen(run):
     r, _ = run
     assert r["bundled_installed"]          # the zip carries both bundled models
-    for model in ("s2ag", "raw_wave"):
+    for model in bundled.NAMES:
         assert r[f"model_{model}"] == [["FINISHED"], None, 1], r[f"model_{model}"]
     assert r["models_key_difference"] > 0.01    # another network, other motion
 

@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from model_runtime import backend
+from model_runtime import backend, bundled
 from model_runtime.generate import ASSETS_DIR, BUNDLED_WEIGHTS, Request, generate
 from model_runtime.synthesis import Style
 from model_runtime.weights import load_bundle
@@ -13,15 +13,11 @@ SPEECH = ASSETS_DIR / "speech" / "austen_0870.wav"
 TEXT = (ASSETS_DIR / "speech" / "austen_0870.txt").read_text()
 
 
-# the bundled models' variants: the paper's S2AG, and its w/o-MFCC ablation
-VARIANTS = {"s2ag": "s2ag", "raw_wave": "no_mfcc"}
-
-
 def test_the_bundled_models_fit_the_size_limit():
-    assert set(BUNDLED_WEIGHTS) == set(VARIANTS)
-    assert sum(p.stat().st_size for p in BUNDLED_WEIGHTS.values()) <= 20 * 2**20
-    for name, path in BUNDLED_WEIGHTS.items():
-        assert load_bundle(path).config.variant == VARIANTS[name], name
+    assert set(BUNDLED_WEIGHTS) == set(bundled.NAMES)
+    assert sum(m.path.stat().st_size for m in bundled.MODELS) <= 20 * 2**20
+    for m in bundled.MODELS:
+        assert load_bundle(m.path).config.variant == m.variant, m.name
 
 
 @pytest.fixture(scope="module", params=sorted(BUNDLED_WEIGHTS))

@@ -25,10 +25,12 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from model_runtime.bundled import MODELS  # noqa: E402  (the repository's own list)
+
 SHIPPED = ("__init__.py", "blender_manifest.toml", "LICENSE", "README.md", "model_runtime",
            "s2ag_blender")
-WEIGHTS = ("model_runtime/models/s2ag_compact.safetensors",
-           "model_runtime/models/s2ag_compact_raw_wave.safetensors")
+WEIGHTS = tuple(m.path.relative_to(REPO).as_posix() for m in MODELS)
 PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
 
 
