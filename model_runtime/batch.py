@@ -38,14 +38,17 @@ VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".mkv", ".webm", ".avi")
 AUDIO_SUFFIXES = SOUND_SUFFIXES + VIDEO_SUFFIXES
 # Characters no Windows file name can hold (nor control characters).
 WINDOWS_FORBIDDEN = '<>:"|?*'
-OUTPUT_SUFFIXES = {"blend": ".blend", "bvh": ".bvh", "rig_bvh": ".rig.bvh", "mp4": ".mp4"}
+OUTPUT_SUFFIXES = {"blend": ".blend", "bvh": ".bvh", "rig_bvh": ".rig.bvh", "mp4": ".mp4",
+                   "words": ".words.json"}
+# Written beside the outputs of a pair without text: the words recognised in its speech.
+RECOGNISED_WORDS = "words"
 
 
 @dataclass(frozen=True)
 class Pair:
     name: str      # the outputs' stem
     audio: Path
-    text: Path
+    text: Path | None   # None: no transcript, the speech is recognised
 
 
 def not_a_file(path: Path) -> str | None:
@@ -101,8 +104,8 @@ def _text_rank(p: Path, audio: Path) -> tuple:
 
 def pairs_from_folder(folder, notes: list | None = None) -> list[Pair]:
     """Audio files and the text file with the same stem (or named after the whole audio file
-    name, a.wav.srt); an audio file without one is a Pair whose text is missing, so the run
-    reports it instead of skipping it silently. `notes` gets what was chosen among several
+    name, a.wav.srt); an audio file without one is a Pair whose text is None (its speech is
+    recognised, or the run refuses it with --require-text). `notes` gets what was chosen among several
     files of one name, and the text files no audio file goes with."""
     folder = Path(folder)
     if not folder.is_dir():
@@ -133,7 +136,7 @@ def pairs_from_folder(folder, notes: list | None = None) -> list[Pair]:
             notes.append(f"{stem}: {candidates[0].name} is used, not "
                          f"{', '.join(p.name for p in candidates[1:])} (word timings, then "
                          "subtitles, then plain text); name the one you want in a --manifest")
-        pairs.append(Pair(stem, speech, candidates[0] if candidates else folder / f"{stem}.txt"))
+        pairs.append(Pair(stem, speech, candidates[0] if candidates else None))
     if twice:
         raise S2AGInputError(f"{folder} holds several audio files named {', '.join(twice)} "
                              "(different extensions): their outputs would collide; rename them "
@@ -207,10 +210,12 @@ def pairs_from_manifest(path) -> list[Pair]:
     pairs, names = [], set()
     for i, row in enumerate(_manifest_rows(path), start=1):
         where = f"{path} entry {i}"
-        if not row.get("audio") or not row.get("text"):
-            raise S2AGInputError(f"{where}: needs both 'audio' and 'text'")
+        if not row.get("audio"):
+            raise S2AGInputError(f"{where}: needs 'audio' (and 'text', or the speech is "
+                                 "recognised)")
         audio = _inside(base / str(row["audio"]), base, f"{where}: audio")
-        text = _inside(base / str(row["text"]), base, f"{where}: text")
+        text = (_inside(base / str(row["text"]), base, f"{where}: text")
+                if row.get("text") else None)
         name = _safe_name(str(row.get("name") or audio.stem), where)
         if name in names:
             raise S2AGInputError(f"{where}: the name '{name}' is used twice; give each entry "
@@ -253,10 +258,10 @@ def plan_outputs(pairs: list[Pair], out_dir: Path, kinds: list[str], overwrite: 
     name_max = _name_max(out_dir)
     protected = {Path(p).resolve() for p in inputs if p is not None}
     protected |= {Path(pair.audio).resolve() for pair in pairs}
-    protected |= {Path(pair.text).resolve() for pair in pairs}
+    protected |= {Path(pair.text).resolve() for pair in pairs if pair.text is not None}
     for pair in pairs:
         paths = {}
-        for kind in kinds:
+        for kind in [*kinds, RECOGNISED_WORDS] if pair.text is None else kinds:
             p = out_dir / f"{pair.name}{OUTPUT_SUFFIXES[kind]}"
             if (size := len(os.fsencode(p.name))) > name_max:
                 raise S2AGInputError(f"the output name {p.name[:40]}... is "
@@ -475,7 +480,8 @@ def disk_estimate(kinds, seconds: float, fps: float, takes: int, bones: int,
     sizes = {"blend": _BLEND_BASE + blend_in // 4 + takes * scene_frames * bones * 4 * _BLEND_KEY,
              "bvh": model_frames * _BVH_FRAME,
              "rig_bvh": scene_frames * rig_bones * _RIG_BVH_BONE_FRAME,
-             "mp4": int(scene_frames * pixels * _MP4_PIXEL_FRAME + seconds * _MP4_AUDIO_S)}
+             "mp4": int(scene_frames * pixels * _MP4_PIXEL_FRAME + seconds * _MP4_AUDIO_S),
+             RECOGNISED_WORDS: int(max(seconds, 0.0) * 3 * 60)}   # ~3 words/s, 60 B each
     return {k: sizes[k] for k in kinds}
 
 
@@ -500,6 +506,12 @@ def output_problem(kind: str, path: Path) -> str | None:
             return _blend_problem(path, size)
         if kind == "mp4":
             return _mp4_problem(path, size)
+        if kind == RECOGNISED_WORDS:
+            try:
+                words = json.loads(path.read_text(encoding="utf-8")).get("words")
+            except (ValueError, AttributeError):
+                return "it is not a word-timing JSON object"
+            return None if isinstance(words, list) else "it holds no word list"
         from .bvh import read_bvh
         parsed = read_bvh(path)
         with open(path, "rb") as fh:   # every writer ends its last frame's line

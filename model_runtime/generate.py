@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import align, audio, backend, bundled, synthesis
+from . import audio, backend, bundled, sphinx_align, synthesis
 from .timing import SAMPLE_RATE
 from .errors import S2AGInputError
 from .synthesis import Motion, Style
@@ -56,13 +56,24 @@ def load_speech(speech, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
 
 def timed_words(text, wav16k: np.ndarray, line_timings=None) -> list:
     """Timed words as given, or plain text / subtitle lines aligned over the speech."""
+    return aligned_words(text, wav16k, line_timings)[0]
+
+
+def aligned_words(text, wav16k: np.ndarray, line_timings=None,
+                  cancelled=None) -> tuple[list, sphinx_align.Alignment]:
+    """(timed words, how they were timed): words as given, or plain text / subtitle lines
+    force-aligned by pocketsphinx (the energy aligner where it cannot load or match)."""
     if line_timings:
-        return align.align_words(text, wav16k, line_timings=line_timings)
+        return sphinx_align.align_transcript(text, wav16k, line_timings, cancelled=cancelled)
     if text is None or (isinstance(text, str) and not tokenize(text)):
         raise S2AGInputError("there is no text: give the transcript of the speech (plain text "
                              "is aligned automatically)")
     if isinstance(text, str):
-        return align.align_words(text, wav16k)
+        return sphinx_align.align_transcript(text, wav16k, cancelled=cancelled)
+    return _given_words(text, wav16k), sphinx_align.Alignment("given")
+
+
+def _given_words(text, wav16k: np.ndarray) -> list:
     words = [as_timed_word(w) for w in text]
     duration = len(wav16k) / SAMPLE_RATE
     if words and min(w.start for w in words) >= duration:

@@ -19,6 +19,7 @@ import argparse
 import contextlib
 import dataclasses
 import io
+import json
 import math
 import os
 import signal
@@ -29,7 +30,8 @@ from pathlib import Path
 
 import bpy
 
-from ..model_runtime import batch, bundled, bvh, styles, subtitles, take_keys, weights
+from ..model_runtime import (atomic_file, batch, bundled, bvh, sphinx_align, styles,
+                             subtitles, take_keys, weights)
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
 from ..model_runtime.generate import DEFAULT_MODEL
@@ -73,7 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
     src = ap.add_argument_group("inputs")
     src.add_argument("--audio", type=Path, help="a speech file (WAV, FLAC, OGG, MP3...)")
     src.add_argument("--text", type=Path, help=f"its text: {described_formats()}; untimed "
-                     "text is aligned automatically")
+                     "text is force-aligned by pocketsphinx (the energy aligner where it "
+                     "cannot load); without --text the speech is recognised and the words "
+                     "saved as <name>.words.json beside the outputs")
+    src.add_argument("--require-text", action="store_true",
+                     help="refuse speech without a transcript instead of recognising it")
     src.add_argument("--input-folder", type=Path, help="a folder of audio/text pairs")
     src.add_argument("--manifest", type=Path, help="a CSV or JSON list of pairs")
     src.add_argument("--demo", action="store_true",
@@ -195,10 +201,11 @@ def _pairs(args, notes: list) -> list:
     if args.demo:
         return [batch.Pair("s2ag_demo", DEMO_SPEECH, DEMO_TEXT)]
     if args.audio:
-        if args.text is None:
-            raise UsageError("--audio needs --text (the transcript or subtitles of the speech)")
+        if args.text is None and args.require_text:
+            raise UsageError("--audio needs --text with --require-text (the transcript or "
+                             "subtitles of the speech)")
         for flag, path in (("--audio", args.audio), ("--text", args.text)):
-            if problem := batch.not_a_file(path):
+            if path is not None and (problem := batch.not_a_file(path)):
                 raise UsageError(f"{flag} {path} {problem}")
         return [batch.Pair(args.audio.stem, args.audio, args.text)]
     if args.input_folder:
@@ -211,7 +218,7 @@ def check_options(args) -> Options:
     notes = []
     pairs = _pairs(args, notes)
     named = [args.input_folder, args.manifest, args.out, args.blend, args.weights, args.seed_bvh]
-    named += [f for p in pairs for f in (p.audio, p.text)]
+    named += [f for p in pairs for f in (p.audio, p.text) if f is not None]
     if bad := batch.not_utf8(p for p in named if p is not None):
         raise UsageError(f"{', '.join(bad)}: the name is not UTF-8 (it was written in another "
                          "encoding, such as Latin-1), and Blender opens only UTF-8 names; "
@@ -374,9 +381,17 @@ def _add_speech(scene, audio: Path):
                              f"({str(exc).strip()}); {hint}") from None
 
 
-def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
+def _recognised_track(speech, bar: ProgressBar) -> subtitles.TextTrack:
+    """The words pocketsphinx hears in the speech, as a timed text track."""
+    words = sphinx_align.recognise(
+        speech.samples, progress=lambda d, t: bar.update("recognising", 0.3 * d / t))
+    return subtitles.TextTrack(words=tuple(words), source="the recognised words")
+
+
+def _choices(scene, obj, pair, opts: Options, strip, bar=None) -> pipeline.Choices:
     """The options as the pipeline's Choices for this pair (the speech read from its strip, or
-    from the file where this Blender has no audio library)."""
+    from the file where this Blender has no audio library; a pair without text: the words
+    recognised in it)."""
     a = opts.args
     if opts.fps is not None:
         scene.render.fps, scene.render.fps_base = opts.fps
@@ -385,8 +400,16 @@ def _choices(scene, obj, pair, opts: Options, strip) -> pipeline.Choices:
     speech = audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start)
     if strip is not None:
         speech = dataclasses.replace(speech, name=strip.name)
+    if pair.text is None:
+        if a.require_text:
+            raise S2AGInputError(f"{Path(pair.audio).name} has no text file with its name "
+                                 "(--require-text): add one, or drop --require-text to "
+                                 "recognise the speech")
+        track = _recognised_track(speech, bar or ProgressBar(pair.name))
+    else:
+        track = subtitles.read_text_file(Path(pair.text).resolve())
     return pipeline.Choices(
-        obj=obj, speech=speech, track=subtitles.read_text_file(Path(pair.text).resolve()),
+        obj=obj, speech=speech, track=track,
         weights_path=str(a.weights.resolve()) if a.weights else "",
         model=a.model or DEFAULT_MODEL, engine=a.engine,
         style=a.style, styles=tuple(opts.styles), n_samples=a.samples, seed=a.seed,
@@ -543,12 +566,15 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     scene = bpy.context.scene
     strip = _add_speech(scene, Path(pair.audio))
     bar.update("reading", 0.0)
+    choices = _choices(scene, obj, pair, opts, strip, bar)
     job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name],
-                           choices=_choices(scene, obj, pair, opts, strip))
+                           choices=choices)
     sizes = _disk_estimate(opts, pair, job, obj)
     batch.check_disk(opts.out_dir, sizes)   # before generating: it clearly will not fit
     needed = sum(sizes.values())
-    motion = pipeline.run(job, progress=lambda d, t: bar.update("generating", 0.6 * d / t))
+    lo = 0.3 if pair.text is None else 0.0
+    motion = pipeline.run(job, progress=lambda d, t: bar.update("generating",
+                                                                lo + (0.6 - lo) * d / t))
     bar.update("keying", 0.6)
     written = pipeline.write(bpy.context, job, motion)
     rate = audio_source.scene_fps(scene)
@@ -565,6 +591,10 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     render_s = None
     try:
         try:
+            if batch.RECOGNISED_WORDS in partials:
+                found = json.dumps(sphinx_align.words_json(choices.track.words), indent=1)
+                atomic_file.write_atomically(partials[batch.RECOGNISED_WORDS],
+                                             lambda f: f.write(found + "\n"), text=True)
             if "bvh" in partials:
                 directions = take_keys.shaped_directions(
                     motion.trimmed(), job.bundle.mean_dir_vec, job.shaping.expressiveness,
@@ -592,6 +622,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
         batch.remove_folder(folder)
     info = {"frames": last - first + 1, "fps": rate, "takes": len(written),
             "style": ", ".join(_style_names(job.bundle, opts.styles or job.take_styles[:1])),
+            "words": (f"{len(choices.track.words)} words recognised by pocketsphinx"
+                      if pair.text is None else job.alignment.describe()),
             "outputs": {k: str(p) for k, p in finals.items()}}
     if render_s is not None:
         info["render_fps"] = (last - first + 1) / render_s
@@ -779,7 +811,8 @@ def _run_batch(opts: Options, done, abort) -> None:
                     if "render_fps" in info else "")
         bar.done(f"done in {time.perf_counter() - t:.1f} s: {info['takes']} takes of "
                  f"style {info['style']}, "
-                 f"{info['frames']} frames at {info['fps']:g} fps{rendered}")
+                 f"{info['frames']} frames at {info['fps']:g} fps{rendered}; "
+                 f"{info['words']}")
         done.results.append((pair.name, info))
 
 

@@ -22,7 +22,9 @@ from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget
                              take_keys, weights)
 from ..model_runtime.bone_map import SLOTS
 from ..model_runtime.errors import S2AGInputError, listed
-from ..model_runtime.generate import DEFAULT_MODEL, Request, generate, quiet_speech_warning
+from ..model_runtime import sphinx_align
+from ..model_runtime.generate import (DEFAULT_MODEL, Request, aligned_words, generate,
+                                      quiet_speech_warning)
 from ..model_runtime.synthesis import Motion, Style
 from ..model_runtime.timing import SAMPLE_RATE
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
@@ -49,6 +51,7 @@ class Job:
     take_styles: tuple = ()        # each take's style, an index into bundle.speakers
     warnings: list = field(default_factory=list)
     detected_mapping: dict | None = None   # stored in the panel when the run succeeds
+    alignment: object = None       # sphinx_align.Alignment once run() has timed the words
 
 
 @dataclass(frozen=True)
@@ -189,10 +192,19 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
 
 
 def run(job: Job, progress=None, cancelled=None) -> Motion | None:
-    """Generation proper: bpy-free, so the modal operator runs it in a worker thread."""
+    """Generation proper: bpy-free, so the modal operator runs it in a worker thread.
+    Untimed text is aligned first; `job.alignment` then says how (and its notes join the
+    warnings)."""
+    req = job.request
+    try:
+        words, job.alignment = aligned_words(req.text, req.speech, req.line_timings,
+                                             cancelled=cancelled)
+    except sphinx_align.Cancelled:
+        return None
+    job.warnings.extend(job.alignment.notes)
     engine = weights_cache.engine_for(job.bundle_key, job.bundle, job.engine_choice)
-    return generate(job.bundle, job.request, engine=engine, progress=progress,
-                    cancelled=cancelled)
+    return generate(job.bundle, dataclasses.replace(req, text=words, line_timings=None),
+                    engine=engine, progress=progress, cancelled=cancelled)
 
 
 class _Snapshot:
