@@ -8,7 +8,8 @@
 #   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
 #   make figures    the gesture figures of the bundled model and the rule baseline
 #   make extension  validate the manifest; build dist/s2ag-<version>.zip (platform: no weights)
-#                   and dist/s2ag-<version>-full.zip (with the CC BY-NC weights)
+#                   and dist/s2ag-<version>-full-<platform>.zip (the CC BY-NC weights and
+#                   pocketsphinx's wheels; `make wheels` fetches them into wheels/)
 #   make clean      remove build outputs (keeps .venv; `make distclean` removes it too)
 
 SHELL := /bin/bash
@@ -20,7 +21,7 @@ DIST ?= dist
 
 # torch==2.13.0 matters: that CPU build lies on the development and CI machines' disk,
 # any other version downloads a multi-GB CUDA build.
-PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile safetensors matplotlib lmdb msgpack pytest ruff
+PIP_PACKAGES := bpy==5.0.1 torch==2.13.0 librosa numpy==1.26.4 soundfile safetensors matplotlib lmdb msgpack pytest ruff pocketsphinx==5.1.1
 # The stamp names the package list, so a changed list reinstalls.
 VENV_STAMP := $(VENV)/.s2ag-packages-$(shell echo "$(PIP_PACKAGES)" | md5sum | cut -c1-8)
 
@@ -39,7 +40,16 @@ PYTHON313 ?= $(firstword $(wildcard $(shell pyenv root 2>/dev/null)/versions/3.1
 	$(shell command -v python3.13))
 BLENDERS := .venv-bpy42 .venv-bpy45 .venv-bpy52
 
-.PHONY: venv sysdeps blenders test lint demo bench figures extension clean distclean
+# pocketsphinx's wheels, which the full builds bundle (tools/build_extension.py): Python 3.11
+# (Blender 4.2-5.0) and 3.13 (5.1+) on Linux x86_64, macOS universal2 and Windows amd64.
+# Fetched by pip, never committed (wheels/ is ignored).
+WHEELS_DIR := wheels
+POCKETSPHINX := pocketsphinx==5.1.1
+WHEEL_PLATFORMS := manylinux2014_x86_64 macosx_10_13_universal2 win_amd64
+WHEEL_PYTHONS := 3.11 3.13
+WHEELS_STAMP := $(WHEELS_DIR)/.s2ag-$(shell echo "$(POCKETSPHINX) $(WHEEL_PLATFORMS) $(WHEEL_PYTHONS)" | md5sum | cut -c1-8)
+
+.PHONY: venv sysdeps blenders test lint demo bench figures extension wheels clean distclean
 
 venv: $(VENV_STAMP) $(NP2_STAMP)
 
@@ -54,6 +64,16 @@ $(VENV_STAMP):
 		$(PYTHON311) -m venv "$(VENV)"; \
 	fi
 	$(VENV)/bin/python -m pip install $(PIP_PACKAGES)
+	@touch "$@"
+
+wheels: $(WHEELS_STAMP)
+
+$(WHEELS_STAMP): $(VENV_STAMP)
+	mkdir -p "$(WHEELS_DIR)"
+	for plat in $(WHEEL_PLATFORMS); do for py in $(WHEEL_PYTHONS); do \
+		$(PY) -m pip download --no-deps --only-binary=:all: --platform $$plat \
+			--python-version $$py -d "$(WHEELS_DIR)" "$(POCKETSPHINX)" || exit 1; \
+	done; done
 	@touch "$@"
 
 blenders: $(addsuffix /.s2ag-bpy,$(BLENDERS))
@@ -94,7 +114,7 @@ sysdeps:
 lint: venv
 	$(PY) -m ruff check .
 
-test: venv blenders sysdeps
+test: venv blenders sysdeps wheels
 	$(PY) -m ruff check .
 	S2AG_REQUIRE_BLENDERS=1 $(PY) -m pytest tests -q
 
@@ -112,7 +132,7 @@ bench: venv
 figures: venv
 	$(PY) -m model_runtime.training.evaluation.gesture_figures --model bundled=$$($(PY) -m model_runtime.bundled s2ag) --rules --expressiveness 2 --out out/figures
 
-extension: venv
+extension: venv wheels
 	$(PY) tools/build_extension.py --out "$(DIST)"
 
 clean:

@@ -20,6 +20,7 @@ length, so a transcript that does not match cannot hang a run.
 
 from __future__ import annotations
 
+import functools
 import re
 import time
 import unicodedata
@@ -42,6 +43,8 @@ RECOGNISE_LIMIT_PER_S = 2.0
 LIMIT_BASE_S = 5.0
 # Recognised words less likely than this (posterior) are dropped: noise heard as "huh".
 MIN_WORD_PROB = 0.05
+WIDE_BEAMS = {"beam": 1e-80, "wbeam": 1e-60, "pbeam": 1e-80}   # the second attempt's search
+ALIGN_PAD_S = 0.25        # silence put around the speech for it
 CUE_PAD_S = 0.15          # a cue's audio is cut this much wider (subtitles start late)
 _FILLERS = re.compile(r"^(<s>|</s>|<sil>|\[.*\]|\+\+.*\+\+)$")
 
@@ -73,11 +76,9 @@ class Alignment:
 # Loading
 
 
-_LOAD_ERROR: list = []
-
-
+@functools.cache
 def load_error() -> str | None:
-    """Why pocketsphinx cannot be used here, or None when it can."""
+    """Why pocketsphinx cannot be used here, or None when it can (asked once a process)."""
     try:
         _module()
     except ImportError as exc:
@@ -159,6 +160,18 @@ def number_words(digits: str) -> list[str]:
     if len(digits) == 4 and 1100 <= n <= 2099 and n % 100 and not 2000 <= n <= 2009:
         return _below_100(n // 100) + _below_100(n % 100)   # a year
     return _cardinal(n)
+
+
+_ORDINALS = {"one": "first", "two": "second", "three": "third", "five": "fifth",
+             "eight": "eighth", "nine": "ninth", "twelve": "twelfth"}
+
+
+def ordinal_words(digits: str) -> list[str]:
+    """'3' -> third, '21' -> twenty first, '40' -> fortieth."""
+    words = _cardinal(int(digits))
+    last = words[-1]
+    last = _ORDINALS.get(last) or (last[:-1] + "ieth" if last.endswith("y") else last + "th")
+    return words[:-1] + [last]
 
 
 def _below_100(n: int) -> list[str]:
@@ -253,10 +266,8 @@ def pronunciation(decoder, word: str) -> str | None:
         return known
     parts = []
     for piece in re.findall(r"\d+(?:st|nd|rd|th)?|[^\d]+", folded):
-        if m := _ORDINAL.match(piece):
-            piece = m.group(1)
-        if piece.isdigit():
-            spoken = number_words(piece)
+        if (m := _ORDINAL.match(piece)) or piece.isdigit():
+            spoken = ordinal_words(m.group(1)) if m else number_words(piece)
             sub = [decoder.lookup_word(w) for w in spoken]
             parts.extend(p for p in sub if p)
         else:
@@ -292,15 +303,28 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
             name = f"s2agword{i}"
             decoder.add_word(name, phones, True)
             names.append(name)
-    decoder.set_align_text(" ".join(names))
     limit = limit_s if limit_s is not None else LIMIT_BASE_S + ALIGN_LIMIT_PER_S * duration
-    if not _decode(decoder, wav16k, limit, cancelled=cancelled):
-        raise AlignFailed(f"pocketsphinx took longer than {limit:.0f} s")
-    segs = _segments(decoder)
-    if len(segs) != len(words):
-        raise AlignFailed("pocketsphinx could not match the words to the audio")
-    return [TimedWord(w, round(a, 3), round(min(b, duration), 3))
-            for w, (_, a, b) in zip(words, segs)]
+    t0 = time.perf_counter()
+    # The default search first; where it loses the path (a pronunciation off, speech up to
+    # the last sample), wider beams with a little silence around the speech.
+    for attempt, pad in enumerate((0.0, ALIGN_PAD_S)):
+        if attempt:
+            decoder = _decoder(**WIDE_BEAMS)
+            for name, word in zip(names, words):
+                if name != word:
+                    decoder.add_word(name, pronunciation(decoder, word), True)
+        decoder.set_align_text(" ".join(names))
+        quiet = np.zeros(int(pad * SAMPLE_RATE), np.float32)
+        left = limit - (time.perf_counter() - t0)
+        if not _decode(decoder, np.concatenate([quiet, wav16k, quiet]), left,
+                       cancelled=cancelled):
+            raise AlignFailed(f"pocketsphinx took longer than {limit:.0f} s")
+        segs = _segments(decoder)
+        if len(segs) == len(words):
+            return [TimedWord(w, round(max(a - pad, 0.0), 3),
+                              round(min(max(b - pad, 0.0), duration), 3))
+                    for w, (_, a, b) in zip(words, segs)]
+    raise AlignFailed("pocketsphinx could not match the words to the audio")
 
 
 def _as_words(text) -> list[str]:
@@ -424,3 +448,15 @@ def words_json(words, source: str = "pocketsphinx recognition") -> dict:
     """The word-timing JSON `subtitles` reads back (Whisper-style `words`)."""
     return {"source": source,
             "words": [{"word": w.word, "start": w.start, "end": w.end} for w in words]}
+
+
+def word_lines(words, max_gap_s: float = 0.5, max_words: int = 8) -> list[tuple]:
+    """Recognised words grouped into subtitle-like lines (start_s, end_s, text): a new line
+    after a pause or every `max_words` words, for text strips an animator can correct."""
+    lines: list[list] = []
+    for w in words:
+        if lines and w.start - lines[-1][-1].end <= max_gap_s and len(lines[-1]) < max_words:
+            lines[-1].append(w)
+        else:
+            lines.append([w])
+    return [(line[0].start, line[-1].end, " ".join(w.word for w in line)) for line in lines]

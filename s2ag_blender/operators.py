@@ -14,9 +14,9 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..model_runtime import bone_map
+from ..model_runtime import bone_map, sphinx_align
 from ..model_runtime.errors import S2AGInputError
-from . import mannequin, pipeline, rig, takes
+from . import mannequin, pipeline, rig, takes, text_sources
 from .worker import Worker
 
 TIMER_S = 0.1
@@ -52,6 +52,12 @@ class S2AG_OT_animate(bpy.types.Operator):
     bl_idname = "s2ag.animate"
     bl_label = "Animate"
     bl_options = {'REGISTER', 'UNDO'}
+    starting = "Generating..."
+
+    @staticmethod
+    def _task(job, progress, cancelled):
+        """The worker's job (bpy-free): (motion, solved takes), or None when cancelled."""
+        return pipeline.run_and_solve(job, progress, cancelled)
 
     @classmethod
     def poll(cls, context):
@@ -87,7 +93,7 @@ class S2AG_OT_animate(bpy.types.Operator):
             self.report({'WARNING'}, warning)
         first, last = job.frame_start, job.frame_start + _length(written[0]) - 1
         message = (f"S2AG: {len(written)} takes on '{job.obj_name}', frames {first}-{last}; "
-                   f"playing take {context.scene.s2ag.style_sample}")
+                   f"playing take {context.scene.s2ag.style_sample}; {_words_line(context, job)}")
         _set_state(context, False, 1.0, message)
         self.report({'INFO'}, message)
         return {'FINISHED'}
@@ -99,9 +105,9 @@ class S2AG_OT_animate(bpy.types.Operator):
             return {'CANCELLED'}
         state = context.window_manager.s2ag_job
 
-        def progress(done, total):
+        def progress(done, total, label=None):
             state.progress = done / total
-            state.status = _progress_text(done, total)
+            state.status = label or _progress_text(done, total)
 
         try:
             motion = pipeline.run(job, progress=progress)
@@ -127,10 +133,10 @@ class S2AG_OT_animate(bpy.types.Operator):
         """Start the worker and the timer that polls it (the modal loop's set-up)."""
         self._job = job
         self._worker = Worker(lambda progress, cancelled:
-                              pipeline.run_and_solve(job, progress, cancelled)).start()
+                              self._task(job, progress, cancelled)).start()
         _running["worker"] = self._worker
         self._timer = context.window_manager.event_timer_add(TIMER_S, window=context.window)
-        _set_state(context, True, 0.0, "Generating...")
+        _set_state(context, True, 0.0, self.starting)
         _redraw(context)
 
     def modal(self, context, event):
@@ -144,10 +150,10 @@ class S2AG_OT_animate(bpy.types.Operator):
             kind = message[0]
             if kind == 'progress':
                 _set_state(context, True, message[1] / message[2],
-                           _progress_text(message[1], message[2]))
+                           message[3] or _progress_text(message[1], message[2]))
             elif kind == 'done':
                 self._stop(context)
-                return self._finish(context, self._job, *message[1])   # motion, solved takes
+                return self._finish(context, self._job, *message[1])   # the task's result
             elif kind == 'error':
                 self._stop(context)
                 return self._fail(context, message[1])
@@ -169,9 +175,63 @@ class S2AG_OT_animate(bpy.types.Operator):
         _redraw(context)
 
 
+def _words_line(context, job) -> str:
+    """How the words got their times; recognised words are written into the scene as text
+    strips (or a Text block) to correct and animate again."""
+    if not job.recognise:
+        return job.alignment.describe()
+    where = text_sources.write_words(context.scene, context.scene.s2ag, job.recognised,
+                                     job.text_frame, "S2AG")
+    return f"{len(job.recognised)} words recognised by pocketsphinx, written as {where}"
+
+
 def _length(action) -> int:
     start, end = action.frame_range
     return int(round(end - start)) + 1
+
+
+class S2AG_OT_transcribe(S2AG_OT_animate):
+    """Recognise the words of the speech and write them as timed text strips (or a Text
+    block) to correct; Animate then uses them"""
+
+    bl_idname = "s2ag.transcribe"
+    bl_label = "Transcribe"
+    starting = "Recognising speech..."
+
+    def _prepare(self, context):
+        try:
+            return pipeline.transcription(context)
+        except S2AGInputError as exc:
+            self.report({'ERROR'}, str(exc))
+        return None
+
+    @staticmethod
+    def _task(job, progress, cancelled):
+        try:
+            return (pipeline.recognise(job, progress, cancelled),)
+        except sphinx_align.Cancelled:
+            return None
+
+    def execute(self, context):
+        job = self._prepare(context)
+        if job is None:
+            return {'CANCELLED'}
+        try:
+            words = pipeline.recognise(job)
+        except S2AGInputError as exc:
+            return self._fail(context, str(exc))
+        return self._finish(context, job, words)
+
+    def _finish(self, context, job, words, _solved=None) -> set:
+        if not words:
+            return {'CANCELLED'}
+        where = text_sources.write_words(context.scene, context.scene.s2ag, words,
+                                         job.text_frame, "S2AG")
+        message = (f"S2AG: {len(words)} words recognised by pocketsphinx, written as {where}: "
+                   "correct them, then Animate")
+        _set_state(context, False, 1.0, message)
+        self.report({'INFO'}, message)
+        return {'FINISHED'}
 
 
 class S2AG_OT_cancel(bpy.types.Operator):
@@ -314,5 +374,5 @@ class S2AG_OT_add_mannequin(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (S2AG_OT_animate, S2AG_OT_cancel, S2AG_OT_detect_bones, S2AG_OT_save_mapping,
+classes = (S2AG_OT_animate, S2AG_OT_transcribe, S2AG_OT_cancel, S2AG_OT_detect_bones, S2AG_OT_save_mapping,
            S2AG_OT_load_mapping, S2AG_OT_set_style_sample, S2AG_OT_add_mannequin)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import bpy
 
+from ..model_runtime import sphinx_align
 from . import takes, weights_cache
 
 
@@ -44,7 +45,7 @@ class S2AG_PT_main(bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         self._speech(layout, scene, settings)
-        self._text(layout, settings)
+        self._text(layout, context, settings)
         self._rig(layout, settings)
         self._style(layout, settings)
         self._run(layout, context, settings)
@@ -63,7 +64,7 @@ class S2AG_PT_main(bpy.types.Panel):
         else:
             box.prop(settings, "audio_file", text="File")
 
-    def _text(self, layout, settings):
+    def _text(self, layout, context, settings):
         box = layout.box()
         box.label(text="Text", icon='FONT_DATA')
         box.prop(settings, "text_source", text="Source")
@@ -73,6 +74,12 @@ class S2AG_PT_main(bpy.types.Panel):
             box.prop(settings, "text_file", text="File")
         else:
             box.prop(settings, "text_block")
+        row = box.row()
+        row.enabled = not context.window_manager.s2ag_job.running
+        row.operator("s2ag.transcribe", icon='REC')
+        if not sphinx_align.available():
+            box.label(text="No pocketsphinx: words placed by loudness, no Transcribe",
+                      icon='INFO')
 
     def _rig(self, layout, settings):
         box = layout.box()

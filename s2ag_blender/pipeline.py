@@ -52,6 +52,9 @@ class Job:
     warnings: list = field(default_factory=list)
     detected_mapping: dict | None = None   # stored in the panel when the run succeeds
     alignment: object = None       # sphinx_align.Alignment once run() has timed the words
+    recognise: bool = False        # no text was given: run() recognises the speech
+    recognised: list = field(default_factory=list)   # the words it recognised
+    text_frame: int = 0            # where recognised words go as text strips
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,7 @@ class Choices:
     seed_bvh: tuple | None = None  # (path, frame): condition the model on that pose
     nla: bool = False
     chosen_sample: int = 0         # the take the rig plays
+    text_frame: int = 0            # the frame text strips are timed from (the speech's)
 
 
 def choices_from_settings(context) -> Choices:
@@ -84,7 +88,11 @@ def choices_from_settings(context) -> Choices:
     obj = rig.target_armature(context, settings)
     speech = audio_source.gather(scene, settings)
     # text strips are timed against the sound strip; the keys may start at the playhead
-    track = text_sources.gather(scene, settings, speech.start_frame)
+    try:
+        track = text_sources.gather(scene, settings, speech.start_frame)
+    except text_sources.NoText:
+        track = None   # no words given: run() recognises them in the speech
+    speech_frame = speech.start_frame
     if not (settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'):
         speech = dataclasses.replace(speech, start_frame=scene.frame_current)
     if settings.style == "":   # the stored choice is not in these weights' list
@@ -101,7 +109,8 @@ def choices_from_settings(context) -> Choices:
             settings.blend_in, settings.return_to_start, settings.blend_out),
         seed_bvh=((bpy.path.abspath(settings.seed_bvh), int(settings.seed_bvh_frame))
                   if settings.seed_bvh else None),
-        nla=bool(settings.push_to_nla), chosen_sample=int(settings.style_sample))
+        nla=bool(settings.push_to_nla), chosen_sample=int(settings.style_sample),
+        text_frame=speech_frame)
 
 
 def take_name(audio_name: str, style_name: str, index: int) -> str:
@@ -156,10 +165,13 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
     speakers = [weights.style_index(bundle, x) for x in (c.styles or [c.style])]
     speech = c.speech
-    warnings = [*speech.warnings, *c.track.notes, *warnings]
+    recognise = c.track is None
+    track = c.track or subtitles.TextTrack(text="", source="the recognised words")
+    warnings = [*speech.warnings, *track.notes, *warnings]
     if note := quiet_speech_warning(bundle, speech.samples):
         warnings.append(note)
-    track = subtitles.check_against_audio(c.track, speech.duration_s)
+    if not recognise:
+        track = subtitles.check_against_audio(track, speech.duration_s)
     frame = retarget.character_frame(rig.rest(c.obj, mapping), mapping)
     # Probing measures how the mapped bones really follow each other (constraints, drivers):
     # the keys are turns from the rig as Blender shows it at the start frame. The model starts
@@ -188,7 +200,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
                take_names=[take_name(speech.name, labels[i], i) for i in range(k)],
                shaping=c.shaping, nla=c.nla, chosen_sample=min(c.chosen_sample, k - 1),
                style_name=style_name, take_styles=take_styles, warnings=warnings,
-               detected_mapping=detected)
+               detected_mapping=detected, recognise=recognise, text_frame=c.text_frame)
 
 
 def run(job: Job, progress=None, cancelled=None) -> Motion | None:
@@ -197,6 +209,9 @@ def run(job: Job, progress=None, cancelled=None) -> Motion | None:
     warnings)."""
     req = job.request
     try:
+        if job.recognise:
+            job.recognised = recognise(job, progress, cancelled)
+            req = dataclasses.replace(req, text=job.recognised)
         words, job.alignment = aligned_words(req.text, req.speech, req.line_timings,
                                              cancelled=cancelled)
     except sphinx_align.Cancelled:
@@ -205,6 +220,29 @@ def run(job: Job, progress=None, cancelled=None) -> Motion | None:
     engine = weights_cache.engine_for(job.bundle_key, job.bundle, job.engine_choice)
     return generate(job.bundle, dataclasses.replace(req, text=words, line_timings=None),
                     engine=engine, progress=progress, cancelled=cancelled)
+
+
+@dataclass
+class Transcription:
+    """What the Transcribe button recognises: the speech, and the frame strips start at."""
+
+    request: Request
+    text_frame: int
+
+
+def transcription(context) -> Transcription:
+    """The panel's speech, read on the main thread for `recognise`; changes nothing."""
+    speech = audio_source.gather(context.scene, context.scene.s2ag)
+    return Transcription(Request(speech=speech.samples), speech.start_frame)
+
+
+def recognise(job, progress=None, cancelled=None) -> list:
+    """The words in the job's speech (sphinx_align.recognise), with a progress label; bpy-free.
+    S2AGInputError when none are heard: nothing is keyed or written."""
+    hearing = None if progress is None else (
+        lambda d, t: progress(d, t, f"Recognising speech: {d / SAMPLE_RATE / 2:.0f} of "
+                                    f"{t / SAMPLE_RATE / 2:.0f} s"))
+    return sphinx_align.recognise(job.request.speech, hearing, cancelled)
 
 
 class _Snapshot:
@@ -251,7 +289,7 @@ def solved_takes(job: Job, motion: Motion):
     rate = job.fps[0] / job.fps[1]
     for i, keys in take_keys.solve_takes(job.probed, job.mapping, job.frame, job.base_quats,
                                          motion.trimmed(), job.bundle.mean_dir_vec,
-                                         job.shaping, rate):
+                                         job.shaping, rate, motion.fps):
         yield job.take_names[i], keys
 
 

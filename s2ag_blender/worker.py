@@ -17,8 +17,8 @@ from ..model_runtime.errors import S2AGInputError
 class Worker:
     """Runs `task(progress, cancelled) -> result` (None when cancelled) once.
 
-    Messages: ("progress", done, total), then one of ("done", result), ("cancelled",)
-    or ("error", message).
+    Messages: ("progress", done, total, label or None), then one of ("done", result),
+    ("cancelled",) or ("error", message).
     """
 
     def __init__(self, task):
@@ -46,8 +46,8 @@ class Worker:
             except queue.Empty:
                 return out
 
-    def _progress(self, done: int, total: int) -> None:
-        self._queue.put(("progress", int(done), int(total)))
+    def _progress(self, done: int, total: int, label: str | None = None) -> None:
+        self._queue.put(("progress", int(done), int(total), label))
 
     def _run(self) -> None:
         try:

@@ -21,9 +21,22 @@ def _touch(folder, *names):
 def test_folder_pairs_by_name_and_keeps_unpaired_audio(tmp_path):
     _touch(tmp_path, "a.wav", "a.txt", "b.flac", "b.srt", "b.words.json", "c.wav", "notes.md")
     pairs = batch.pairs_from_folder(tmp_path)
-    assert [(p.name, p.audio.name, p.text.name) for p in pairs] == [
-        ("a", "a.wav", "a.txt"), ("b", "b.flac", "b.words.json"), ("c", "c.wav", "c.txt")]
-    assert not pairs[2].text.exists()   # reported by the run, not dropped silently
+    assert [(p.name, p.audio.name, p.text and p.text.name) for p in pairs] == [
+        ("a", "a.wav", "a.txt"), ("b", "b.flac", "b.words.json"), ("c", "c.wav", None)]
+    # no text: its speech is recognised (or refused with --require-text), never dropped
+
+
+def test_a_pair_without_text_also_writes_its_recognised_words(tmp_path):
+    _touch(tmp_path, "a.wav", "a.txt", "c.wav")
+    out = tmp_path / "out"
+    out.mkdir()
+    plan = batch.plan_outputs(batch.pairs_from_folder(tmp_path), out, ["bvh"], False)
+    assert plan["a"] == {"bvh": out / "a.bvh"}
+    assert plan["c"] == {"bvh": out / "c.bvh", "words": out / "c.words.json"}
+    (out / "c.words.json").write_text('{"words": []}')
+    assert batch.output_problem("words", out / "c.words.json") is None
+    (out / "c.words.json").write_text('[1, 2')
+    assert "not a word-timing JSON" in batch.output_problem("words", out / "c.words.json")
 
 
 def test_manifests_csv_and_json(tmp_path):
@@ -34,13 +47,15 @@ def test_manifests_csv_and_json(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps([{"audio": "x.wav", "text": "x.txt"}]))
     assert [p.name for p in batch.pairs_from_manifest(tmp_path / "m.csv")] == ["x", "line2"]
     assert batch.pairs_from_manifest(tmp_path / "m.json")[0].audio == tmp_path / "x.wav"
+    (tmp_path / "m.json").write_text(json.dumps([{"audio": "x.wav"}]))   # recognised
+    assert batch.pairs_from_manifest(tmp_path / "m.json")[0].text is None
 
 
 @pytest.mark.parametrize("row, message", [
     ({"audio": "../x.wav", "text": "x.txt"}, "outside"),
     ({"audio": "/etc/passwd", "text": "x.txt"}, "outside"),
     ({"audio": "x.wav", "text": "x.txt", "name": "../up"}, "cannot be a file name"),
-    ({"audio": "x.wav"}, "needs both"),
+    ({"text": "x.txt"}, "needs 'audio'"),
 ])
 def test_manifest_entries_that_escape_or_lack_fields_are_refused(tmp_path, row, message):
     (tmp_path / "m.json").write_text(json.dumps([row]))
@@ -370,7 +385,7 @@ def test_a_cut_output_on_a_full_disk_is_named_and_nothing_is_replaced(written_ou
 
 def test_outputs_that_clearly_will_not_fit_are_refused_up_front(tmp_path, monkeypatch):
     sizes = batch.disk_estimate(["blend", "bvh", "rig_bvh", "mp4"], 1.9, 24, 8, 9, 22,
-                                480 * 270)
+                                480 * 270, model_fps=15)
     assert 100_000 < sizes["blend"] < 270_000          # the mannequin's take: 269 kB
     assert sizes["mp4"] < 50_000 and sizes["bvh"] < 9_000 and sizes["rig_bvh"] < 24_000
     monkeypatch.setattr(batch, "file_size_limit", lambda: None)

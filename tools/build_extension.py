@@ -7,8 +7,11 @@
   demo speech, no model. The Blender Extensions Platform requires assets to be CC0, and the
   bundled weights are CC BY-NC 4.0 (the motion they were trained on), so they stay out; the
   panel and the command line then ask for a weights file.
-- `s2ag-<version>-full.zip`, for direct installs: the same plus the trained weights, with both
-  licences in its manifest.
+- `s2ag-<version>-full-<platform>.zip`, for direct installs, one per platform
+  (`--split-platforms`: linux_x64, macos_arm64, macos_x64, windows_x64): the same plus the
+  trained weights and pocketsphinx 5.1.1's wheels for Python 3.11 and 3.13 (its US English
+  model inside: forced alignment and recognition), with every licence in its manifest. The
+  wheels come from `wheels/` (`make wheels` fetches them; they are never committed).
 
 Each is validated by the builder before it is written. Run with the bpy module's Python.
 """
@@ -32,6 +35,15 @@ SHIPPED = ("__init__.py", "blender_manifest.toml", "LICENSE", "README.md", "mode
            "s2ag_blender")
 WEIGHTS = tuple(m.path.relative_to(REPO).as_posix() for m in MODELS)
 PLATFORM_LICENCE = 'license = ["SPDX:GPL-3.0-or-later"]'
+# pocketsphinx's code and its en-us acoustic model, dictionary and language model: BSD-2-Clause
+# (CMU; the acoustic model Alpha Cephei). Shipped in the full builds only (see the README).
+WHEELS_DIR = REPO / "wheels"
+POCKETSPHINX = "pocketsphinx-5.1.1"
+WHEEL_PYTHONS = ("cp311", "cp313")     # Blender 4.2-5.0, Blender 5.1+
+# Blender platform -> the wheel platform tag that serves it (universal2 serves both Macs).
+PLATFORMS = {"linux-x64": "manylinux2014_x86_64", "macos-arm64": "universal2",
+             "macos-x64": "universal2", "windows-x64": "win_amd64"}
+FULL_LICENCE_EXTRA = "SPDX:BSD-2-Clause"
 
 
 def bpy_file(rel: str) -> Path:
@@ -91,7 +103,45 @@ def platform_tree(dest: Path) -> Path:
     return dest
 
 
-def build(out: Path) -> tuple[Path, Path]:
+def bundled_wheels(folder: Path = WHEELS_DIR) -> list[Path]:
+    """pocketsphinx's wheels for every Python and platform the full builds serve."""
+    found = sorted(folder.glob(f"{POCKETSPHINX}-*.whl"))
+    missing = [f"{py} {tag}" for py in WHEEL_PYTHONS for tag in sorted(set(PLATFORMS.values()))
+               if not any(f"-{py}-" in w.name and tag in w.name for w in found)]
+    if missing:
+        raise RuntimeError(f"{folder} lacks the {POCKETSPHINX} wheels for {', '.join(missing)}: "
+                           "run `make wheels`")
+    return found
+
+
+def full_tree(dest: Path, wheels: list[Path]) -> Path:
+    """What ships plus the wheels, its manifest naming them, their platforms and licence."""
+    for name in SHIPPED:
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns(
+                "__pycache__", "*.pyc", "training"))
+        else:
+            shutil.copy2(src, dest / name)
+    (dest / "wheels").mkdir()
+    for wheel in wheels:
+        shutil.copy2(wheel, dest / "wheels" / wheel.name)
+    manifest = dest / "blender_manifest.toml"
+    text = manifest.read_text(encoding="utf-8")
+    text, n = re.subn(r'^(license = \[.*)\]$', rf'\1, "{FULL_LICENCE_EXTRA}"]', text, flags=re.M)
+    listed = ",\n".join(f'  "./wheels/{w.name}"' for w in wheels)
+    platforms = ", ".join(f'"{p}"' for p in PLATFORMS)
+    text, m = re.subn(r"^\[permissions\]$", f"platforms = [{platforms}]\n"
+                      f"wheels = [\n{listed},\n]\n\n[permissions]", text, flags=re.M)
+    if n != 1 or m != 1:
+        raise RuntimeError("blender_manifest.toml: expected one `license` line and one "
+                           "[permissions] table")
+    manifest.write_text(text, encoding="utf-8")
+    return dest
+
+
+def build(out: Path, wheels_dir: Path = WHEELS_DIR) -> tuple[Path, list[Path]]:
+    """(the platform build, the full builds, one per platform)."""
     out.mkdir(parents=True, exist_ok=True)
     version = _version()
     full = out / f"s2ag-{version}-full.zip"
@@ -99,22 +149,28 @@ def build(out: Path) -> tuple[Path, Path]:
     for rel in WEIGHTS:
         if not (REPO / rel).is_file():
             raise RuntimeError(f"{rel} is missing: the full build needs the trained weights")
+    wheels = bundled_wheels(wheels_dir)
     run_builder("validate", REPO)
-    run_builder("build", "--source-dir", REPO, "--output-filepath", full)
+    with tempfile.TemporaryDirectory(prefix="s2ag-full-") as tmp:
+        tree = full_tree(Path(tmp), wheels)
+        run_builder("build", "--source-dir", tree, "--output-filepath", full,
+                    "--split-platforms")
+    fulls = [out / f"s2ag-{version}-full-{p.replace('-', '_')}.zip" for p in PLATFORMS]
     with tempfile.TemporaryDirectory(prefix="s2ag-platform-") as tmp:
         tree = platform_tree(Path(tmp))
         run_builder("build", "--source-dir", tree, "--output-filepath", platform)
-    for zip_path in (platform, full):
+    for zip_path in (platform, *fulls):
         run_builder("validate", zip_path)
-    return platform, full
+    return platform, fulls
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(REPO / "dist"), help="folder for the zips")
     args = ap.parse_args(argv)
-    for path in build(Path(args.out)):
-        print(path)
+    platform, fulls = build(Path(args.out))
+    for path in (platform, *fulls):
+        print(f"{path}  {path.stat().st_size / 1e6:.1f} MB")
     return 0
 
 
