@@ -273,9 +273,10 @@ def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
     req = job.request
     wav = gen.load_speech(req.speech, req.sample_rate)
     words, t["align"] = _timed(gen.timed_words, req.text, wav, req.line_timings)
-    windows = syn.plan_windows(len(wav))
+    geometry = syn.WindowGeometry.of(job.bundle.config)
+    windows = syn.plan_windows(len(wav), geometry=geometry)
     _, t["features"] = _timed(syn.window_inputs, wav, words, vocab_cls.from_list(
-        job.bundle.vocab), windows, job.bundle.config.variant)
+        job.bundle.vocab), windows, job.bundle.config.hears_waveform, geometry)
     return t, written, len(words)
 
 

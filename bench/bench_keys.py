@@ -34,11 +34,11 @@ sys.path.insert(0, str(REPO / "tests"))
 import keyframes_bpy_helper as rigs  # noqa: E402  (the test rigs, and the package loader)
 
 
-def motions(seconds: float, samples: int) -> np.ndarray:
-    """(K, F, 9, 3) TED directions at 15 fps: the mean pose with swinging arms, per sample."""
+def motions(seconds: float, samples: int, model_fps: float) -> np.ndarray:
+    """(K, F, 9, 3) TED directions at model_fps: the mean pose with swinging arms, per sample."""
     from model_runtime.skeleton import TED_MEAN_DIR_VEC
-    frames = int(seconds * 15)
-    t = np.arange(frames)[None, :, None] / 15.0
+    frames = int(seconds * model_fps)
+    t = np.arange(frames)[None, :, None] / model_fps
     phase = np.arange(samples)[:, None, None] * 0.7
     d = np.broadcast_to(TED_MEAN_DIR_VEC.reshape(1, 1, 9, 3), (samples, frames, 9, 3)).copy()
     d = d.astype(np.float64)
@@ -93,7 +93,9 @@ def main(argv=None) -> int:
     names = [b.name for b in obj.data.bones]
     parents = {b.name: (b.parent.name if b.parent else None) for b in obj.data.bones}
     rate = args.fps / args.fps_base
-    ted = motions(args.seconds, args.samples)
+    from model_runtime.config import ModelConfig
+    model_fps = ModelConfig().fps   # the bundled models' frame rate
+    ted = motions(args.seconds, args.samples, model_fps)
 
     t0 = time.perf_counter()
     mapping = bone_map.detect(names, parents)
@@ -103,7 +105,7 @@ def main(argv=None) -> int:
     t_probe = time.perf_counter() - t0
     t0 = time.perf_counter()
     frame = retarget.character_frame(rig.rest(obj, mapping), mapping)
-    takes = rigs.retarget_object(obj, mapping, ted, frame, rate)   # all K at once
+    takes = rigs.retarget_object(obj, mapping, ted, frame, rate, model_fps)   # all K at once
     t_retarget = time.perf_counter() - t0
     per_take = [{b: q[k] for b, q in takes.items()} for k in range(args.samples)]
 
@@ -123,7 +125,7 @@ def main(argv=None) -> int:
 
     print(f"bpy {bpy.app.version_string}, Python {platform.python_version()}, "
           f"{platform.machine()}, {os.cpu_count()} CPUs")
-    print(f"{args.samples} takes x {args.seconds:g} s at 15 fps -> {frames} frames at "
+    print(f"{args.samples} takes x {args.seconds:g} s at {model_fps:g} fps -> {frames} frames at "
           f"{rate:.3f} fps, 9 bones x 4 channels; keys: bulk {n_keys}, "
           f"keyframe_insert {n_keys_insert}, same values: {same}")
     print()

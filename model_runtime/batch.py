@@ -27,7 +27,6 @@ from pathlib import Path
 
 from .errors import S2AGInputError, listed
 from .subtitles import TEXT_FORMATS, TEXT_SUFFIXES
-from .timing import FPS as MODEL_FPS
 
 # What --audio takes (Blender decodes them with FFmpeg): sound files, and videos, whose sound
 # track is the speech. In a folder a sound file goes before a video of the same name (the
@@ -472,11 +471,12 @@ _MP4_PIXEL_FRAME, _MP4_AUDIO_S = 0.002, 4_000
 
 
 def disk_estimate(kinds, seconds: float, fps: float, takes: int, bones: int,
-                  rig_bones: int, pixels: int, blend_in: int = 0) -> dict:
+                  rig_bones: int, pixels: int, blend_in: int = 0, *, model_fps: float) -> dict:
     """kind -> bytes its output will at least take, so a run that clearly will not fit is
-    refused before anything is generated. `blend_in`: the size of the --blend read."""
+    refused before anything is generated. `blend_in`: the size of the --blend read;
+    `model_fps`: the model's frame rate (the 10-joint BVH's)."""
     scene_frames = math.floor(max(seconds, 0.0) * fps) + 1
-    model_frames = math.ceil(max(seconds, 0.0) * MODEL_FPS)
+    model_frames = math.ceil(max(seconds, 0.0) * model_fps)
     sizes = {"blend": _BLEND_BASE + blend_in // 4 + takes * scene_frames * bones * 4 * _BLEND_KEY,
              "bvh": model_frames * _BVH_FRAME,
              "rig_bvh": scene_frames * rig_bones * _RIG_BVH_BONE_FRAME,

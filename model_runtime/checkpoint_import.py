@@ -656,7 +656,7 @@ def infer_config(gen: dict, dis: dict | None = None, args=None, source="checkpoi
     sizes["gru_hidden"] = _shape_of(source, gen, "gru.weight_hh_l0", 2)[1]
     sizes["gru_layers"] = _count_indexed(gen, "gru.weight_ih_l{}")
     sizes["pose_dim"] = _shape_of(source, gen, "out.2.weight", 2)[0]
-    if variant != "no_mfcc":
+    if not ModelConfig(variant=variant).hears_waveform:
         sizes["mfcc_frames"] = _shape_of(source, gen, "audio_encoder.conv1.weight", 3)[1]
         sizes["n_poses"] = _shape_of(source, gen, "audio_encoder.conv4.weight", 3)[0]
         sizes["mfcc_rows"] = _shape_of(source, gen, "audio_encoder.linear1.weight", 2)[1]

@@ -1,10 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Model sizes, as one dataclass with named presets.
+"""A model's description, as one dataclass with named presets: its sizes and its clock.
 
+`ModelConfig` is what every part reads about a model: the frame rate of its poses (`fps`),
+its window (`n_poses`) and seed (`n_pre_poses`), what it hears (`audio_input`) and which
+parts it has (`hears_waveform`, `has_affective_encoder`). Weights files store it; a file
+written before a field existed loads with the value every model then had (`timing`).
 `paper` reproduces the authors' reference sizes exactly (its state dict has the
 reference's keys and shapes); `compact` is small enough to train on a CPU.
-`expected_shapes` is the single statement of the tensor layout, used to check
-weights before either engine touches them.
+`expected_shapes` is the single statement of the tensor layout.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from .errors import S2AGInputError
-from .timing import N_POSES, N_SEED
+from .timing import FPS, N_POSES, N_SEED
 
 # The paper's ablations, named after what they change.
 VARIANTS = ("s2ag", "no_mfcc", "no_affective")
@@ -22,8 +25,9 @@ VARIANTS = ("s2ag", "no_mfcc", "no_affective")
 @dataclass(frozen=True)
 class ModelConfig:
     variant: str = "s2ag"  # "no_mfcc": GTC raw-wave encoder; "no_affective": raw seed + conv discriminator
-    n_poses: int = N_POSES
-    n_pre_poses: int = N_SEED
+    fps: int = FPS                  # pose frames a second
+    n_poses: int = N_POSES          # frames in a window
+    n_pre_poses: int = N_SEED       # of them, seeded from the previous window
     pose_dim: int = 27
     n_words: int = 20
     word_embed_dim: int = 300
@@ -58,13 +62,29 @@ class ModelConfig:
                 raise S2AGInputError(f"model config: {f.name} must be positive, got {v}")
 
     @property
+    def hears_waveform(self) -> bool:
+        """The raw-waveform audio encoder (the w/o-MFCC ablation) in place of the MFCC one."""
+        return self.variant == "no_mfcc"
+
+    @property
+    def has_affective_encoder(self) -> bool:
+        """The affective encoder over the seed poses (in the generator and the discriminator);
+        without it the seed goes in raw and the discriminator is GTC's convolutional one."""
+        return self.variant != "no_affective"
+
+    @property
+    def audio_input(self) -> str:
+        """What the audio encoder gets of each window's speech: "waveform" or "mfcc"."""
+        return "waveform" if self.hears_waveform else "mfcc"
+
+    @property
     def out_hidden(self) -> int:
         return self.gru_hidden // 2
 
     @property
     def pose_feat(self) -> int:
         """Width of the pose part of the GRU input."""
-        return self.pose_dim + 1 if self.variant == "no_affective" else self.aff_feat
+        return self.aff_feat if self.has_affective_encoder else self.pose_dim + 1
 
     @property
     def gru_input(self) -> int:
@@ -178,7 +198,7 @@ def expected_shapes(cfg: ModelConfig, part: str = "generator") -> dict:
     """Canonical (alias-free) state-dict keys -> shapes, in the reference's key names."""
     s: dict = {}
     if part == "generator":
-        if cfg.variant == "no_mfcc":
+        if cfg.hears_waveform:
             chans = [1, 16, 32, 64, 32]
             for i, (a, b) in enumerate(zip(chans[:-1], chans[1:])):
                 s.update(_conv1d(f"audio_encoder.feat_extractor.{3 * i}", a, b, 15))
@@ -201,7 +221,7 @@ def expected_shapes(cfg: ModelConfig, part: str = "generator") -> dict:
             if c_in != cfg.text_hidden:
                 s.update(_conv1d(f"{base}.downsample", c_in, cfg.text_hidden, 1))
         s.update(_lin("text_encoder.decoder", cfg.text_hidden, cfg.text_feat))
-        if cfg.variant != "no_affective":
+        if cfg.has_affective_encoder:
             s.update(_aff_encoder("aff_encoder", cfg.aff_channels, cfg.aff_feat))
         s["speaker_embedding.0.weight"] = (cfg.n_speakers, cfg.z_size)
         s.update(_lin("speaker_embedding.1", cfg.z_size, cfg.z_size))
@@ -212,7 +232,7 @@ def expected_shapes(cfg: ModelConfig, part: str = "generator") -> dict:
         s.update(_lin("out.2", cfg.out_hidden, cfg.pose_dim))
     elif part == "discriminator":
         h = cfg.disc_gru_hidden
-        if cfg.variant == "no_affective":
+        if not cfg.has_affective_encoder:
             s.update(_conv1d("pre_conv.0", cfg.pose_dim, 16, 3))
             s.update(_bn("pre_conv.1", 16))
             s.update(_conv1d("pre_conv.3", 16, 8, 3))

@@ -460,10 +460,10 @@ class NumpyGenerator:
     def __init__(self, cfg: ModelConfig, tensors: dict):
         t = {k: np.asarray(v) for k, v in tensors.items()}
         self.cfg = cfg
-        self.audio_encoder = WavEncoder(t, cfg) if cfg.variant == "no_mfcc" else \
+        self.audio_encoder = WavEncoder(t, cfg) if cfg.hears_waveform else \
             MFCCEncoder(t, cfg)
         self.text_encoder = TextEncoder(t, cfg)
-        self.aff_encoder = None if cfg.variant == "no_affective" else AffectiveEncoder(t)
+        self.aff_encoder = AffectiveEncoder(t) if cfg.has_affective_encoder else None
         self.speaker_table = _f(t["speaker_embedding.0.weight"])
         self.speaker_linear = Linear(t, "speaker_embedding.1")
         self.speaker_mu_linear = Linear(t, "speaker_mu")
@@ -514,7 +514,7 @@ class NumpyDiscriminator:
     def __init__(self, cfg: ModelConfig, tensors: dict):
         t = {k: np.asarray(v) for k, v in tensors.items()}
         self.cfg = cfg
-        if cfg.variant == "no_affective":
+        if not cfg.has_affective_encoder:
             self.pre = [conv1d_from(t, f"pre_conv.{i}") for i in (0, 3, 6)]
             self.pre_bn = [BatchNorm(t, f"pre_conv.{i}") for i in (1, 4)]
             self.aff_encoder = None

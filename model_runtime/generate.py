@@ -85,7 +85,7 @@ def _given_words(text, wav16k: np.ndarray) -> list:
 def quiet_speech_warning(bundle: ModelBundle, wav16k: np.ndarray) -> str | None:
     """A warning when the speech is too quiet for weights with a raw-waveform audio encoder
     (their motion shrinks with the level), else None. MFCC weights hear little of it."""
-    if bundle.config.variant != "no_mfcc":
+    if not bundle.config.hears_waveform:
         return None
     level = 10 * np.log10(max(audio.speaking_power(wav16k), 1e-20))
     if level >= QUIET_FOR_RAW_WAVE_DBFS:

@@ -224,9 +224,9 @@ class PoseGenerator(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        self.audio_encoder = WavEncoder() if cfg.variant == "no_mfcc" else MFCCEncoder(cfg)
+        self.audio_encoder = WavEncoder() if cfg.hears_waveform else MFCCEncoder(cfg)
         self.text_encoder = TextEncoderTCN(cfg)
-        if cfg.variant != "no_affective":
+        if cfg.has_affective_encoder:
             self.aff_encoder = AffectiveEncoder(cfg.aff_channels, cfg.aff_feat)
         self.speaker_embedding = nn.Sequential(nn.Embedding(cfg.n_speakers, cfg.z_size),
                                                nn.Linear(cfg.z_size, cfg.z_size))
@@ -248,8 +248,8 @@ class PoseGenerator(nn.Module):
 
     def decode(self, pre_seq, speech, z):
         """pre_seq (B, 34, 28) seed + bit, speech (B, 34, 64), z (B, 16) -> (B, 34, 27)."""
-        pose = pre_seq if self.cfg.variant == "no_affective" else \
-            self.aff_encoder(pre_seq[..., :self.cfg.pose_dim])
+        pose = self.aff_encoder(pre_seq[..., :self.cfg.pose_dim]) \
+            if self.cfg.has_affective_encoder else pre_seq
         zs = z.unsqueeze(1).expand(-1, pre_seq.shape[1], -1)
         h, _ = self.gru(torch.cat((pose, speech, zs), dim=2))
         h = h[..., :self.cfg.gru_hidden] + h[..., self.cfg.gru_hidden:]
@@ -320,7 +320,7 @@ class ConvDiscriminator(nn.Module):
 
 
 def build_discriminator(cfg: ModelConfig) -> nn.Module:
-    return ConvDiscriminator(cfg) if cfg.variant == "no_affective" else AffDiscriminator(cfg)
+    return AffDiscriminator(cfg) if cfg.has_affective_encoder else ConvDiscriminator(cfg)
 
 
 def load_tensors(module: nn.Module, tensors: dict) -> nn.Module:

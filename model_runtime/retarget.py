@@ -34,10 +34,10 @@ Conventions, exactly:
   orthogonal part of matrix_world (scale removed, mirroring kept) @ that armature-space
   frame: `character_frame()`. So the generated character stands and faces
   the way the rig stands and faces, wherever the object is and however it is rotated.
-- Time: source frames are at `src_fps` (15); a take resampled to a scene rate has keys at scene
-  frames k = 0..N-1 (time k / rate), N = floor((F - 1) * rate / src_fps) + 1. Best: slerp the
-  target directions to the scene rate and solve there (`retarget_ted(scene_rate=)`), which is
-  exact on every keyed frame; slerping 15 fps quaternions (`resample_quaternions`) is close.
+- Time: source frames are at the model's `src_fps`; resampled to a scene rate they have keys
+  at scene frames k = 0..N-1 (time k / rate), N = floor((F - 1) * rate / src_fps) + 1. Best:
+  slerp the target directions to the scene rate and solve there (`retarget_ted(scene_rate=)`),
+  exact on every keyed frame; slerping quaternions (`resample_quaternions`) is close.
 """
 
 from __future__ import annotations
@@ -599,17 +599,20 @@ def _perpendicular(v: np.ndarray, hint: np.ndarray) -> np.ndarray:
 
 def retarget_ted(rig: RigRest, mapping: Mapping, dir_vec_ted: np.ndarray,
                  base_quats: Mapping | None = None, frame: np.ndarray | None = None,
-                 src_fps: float = 15, scene_rate: float | None = None) -> dict[str, np.ndarray]:
+                 src_fps: float | None = None, scene_rate: float | None = None
+                 ) -> dict[str, np.ndarray]:
     """`retarget` for model output: TED directions (..., F, 27) through `character_frame`.
 
-    With scene_rate, the directions are first slerped from src_fps to the scene's frames and
-    solved there, so every keyed frame is exact (write the result with src_fps=scene_rate).
-    Solving at 15 fps and slerping the quaternions (write_take's own resampling) is close but
-    not exact: during fast swings a forearm can be off by a few degrees between source frames.
+    With scene_rate, the directions are first slerped from src_fps (the model's frame rate)
+    to the scene's frames and solved there, so every keyed frame is exact. Solving at the
+    model's rate and slerping the quaternions is close but not exact: during fast swings a
+    forearm can be off by a few degrees between source frames.
     """
     frame = character_frame(rig, mapping) if frame is None else frame
     targets = ted_to_world(dir_vec_ted, frame)
     if scene_rate is not None:
+        if src_fps is None:
+            raise ValueError("retarget_ted: resampling to scene_rate needs the model's src_fps")
         targets = np.moveaxis(resample_directions(np.moveaxis(targets, -3, 0), src_fps,
                                                   scene_rate), 0, -3)
     return retarget(rig, mapping, targets, base_quats)

@@ -1,14 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Long speech -> motion, window by window, as the reference's render_clip does it.
 
-Windows are 34 frames (2.267 s at 15 fps) and start every 30 frames (2 s). Window
-k > 0 is seeded with the last 4 raw output frames of window k - 1 (constraint bit
-set) and its first 4 frames are cross-faded with them. Those sizes are the model's
-(`WindowGeometry.of(cfg)`): weights with another window length work alike, or are
-refused when their MFCC encoder does not fit it. Only that seed is
-sequential: every window's speech (MFCC + text) is encoded up front, a chunk of
-windows at a time so memory is bounded by the chunk, not the length.
-
+Window k > 0 is seeded with the last raw output frames of window k - 1 (constraint bit
+set) and its seed frames are cross-faded with them. The window, the seed and the frame
+rate are the model's (`WindowGeometry.of(cfg)`; the reference's: 34 frames at 15 fps, 4
+seeded, a new window every 2 s). Only that seed is sequential: every window's speech is
+encoded up front, a chunk of windows at a time, so memory is bounded by the chunk.
 The batch axis carries K style samples: K takes come out of one pass.
 """
 
@@ -31,19 +28,21 @@ MAX_SAMPLES = 32     # style samples (takes) in one pass
 
 @dataclass(frozen=True)
 class WindowGeometry:
-    """A model's windows: n_poses frames, the first n_seed seeded from the last window."""
+    """A model's windows: n_poses frames at fps, the first n_seed seeded from the last window.
+    The defaults are a model without a config's values (`timing`); the runtime uses `of`."""
 
     n_poses: int = N_POSES
     n_seed: int = N_SEED
+    fps: int = FPS
 
     @classmethod
     def of(cls, cfg) -> WindowGeometry:
         """The geometry of a model config; refused when its MFCC encoder does not fit it."""
-        g = cls(int(cfg.n_poses), int(cfg.n_pre_poses))
+        g = cls(int(cfg.n_poses), int(cfg.n_pre_poses), int(cfg.fps))
         if not 0 < g.n_seed < g.n_poses:
             raise S2AGInputError(f"these weights have {g.n_seed} seed frames in windows of "
                                  f"{g.n_poses}; the seed must be shorter than the window")
-        if cfg.variant != "no_mfcc" and mfcc.frame_count(g.samples) != cfg.mfcc_frames:
+        if not cfg.hears_waveform and mfcc.frame_count(g.samples) != cfg.mfcc_frames:
             raise S2AGInputError(
                 f"these weights expect {cfg.mfcc_frames} MFCC frames a window, but their "
                 f"windows of {g.n_poses} poses hold {mfcc.frame_count(g.samples)}; the file "
@@ -56,15 +55,15 @@ class WindowGeometry:
 
     @property
     def unit_s(self) -> float:
-        return self.n_poses / FPS                  # 2.2667 s
+        return self.n_poses / self.fps             # 2.2667 s
 
     @property
     def stride_s(self) -> float:
-        return self.stride / FPS                   # 2.0 s
+        return self.stride / self.fps              # 2.0 s
 
     @property
     def samples(self) -> int:
-        return window_samples(self.n_poses)        # 36266
+        return window_samples(self.n_poses, self.fps)   # 36266
 
     @functools.cached_property
     def blend(self) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +117,7 @@ class Style:
 @dataclass
 class Motion:
     dir_vec: np.ndarray      # (K, frames, 27) bone directions, mean added, TED frame
-    fps: int
+    fps: int                 # the model's frame rate
     audio_frames: int        # frames covered by the audio; dir_vec runs a little past it
     n_windows: int
 
@@ -127,7 +126,7 @@ class Motion:
 
 
 def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window],
-                  variant: str = "s2ag", geometry: WindowGeometry = WindowGeometry()
+                  hears_waveform: bool = False, geometry: WindowGeometry = WindowGeometry()
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 34) word ids and the audio input of each window: (N, 37, 71) MFCC or (N, samples)."""
     # only the words these windows can see, so long speech is not quadratic in its words
@@ -136,7 +135,7 @@ def window_inputs(wav16k: np.ndarray, words, vocab: Vocab, windows: list[Window]
                      for w in windows])
     starts = [w.audio_start for w in windows]
     n = geometry.samples
-    if variant == "no_mfcc":
+    if hears_waveform:
         # each window's own samples, zero-padded past the end (no copy of the whole speech)
         audio = np.zeros((len(starts), n), np.float32)
         for row, s in zip(audio, starts):
@@ -197,7 +196,7 @@ def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np
     for c0 in range(0, len(windows), CHUNK_WINDOWS):
         chunk = windows[c0:c0 + CHUNK_WINDOWS]
         prepared = engine.prepare(*window_inputs(wav16k, words, vocab, chunk,
-                                                 engine.cfg.variant, geometry))
+                                                 engine.cfg.hears_waveform, geometry))
         for j, w in enumerate(chunk):
             if cancelled is not None and cancelled():
                 return None
@@ -209,8 +208,8 @@ def synthesize(engine, wav16k: np.ndarray, words, vocab: Vocab, mean_dir_vec: np
             seq[:, :n_seed, 27] = 1.0
             if progress is not None:
                 progress(w.index + 1, len(windows))
-    audio_frames = math.ceil(len(wav16k) / SAMPLE_RATE * FPS)
-    return Motion(out + mean, FPS, min(audio_frames, out.shape[1]), len(windows))
+    audio_frames = math.ceil(len(wav16k) / SAMPLE_RATE * geometry.fps)
+    return Motion(out + mean, geometry.fps, min(audio_frames, out.shape[1]), len(windows))
 
 
 def _style_distribution(engine, style: Style, n_samples: int):

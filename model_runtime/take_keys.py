@@ -16,9 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import retarget, skeleton
+from . import bvh, retarget, skeleton
 from .errors import S2AGInputError
-from .timing import FPS as MODEL_FPS
 
 RETARGET_FRAMES = 20_000   # scene frames of all takes solved in one vectorised pass
 MAX_BLEND_S = 10.0
@@ -92,19 +91,19 @@ def eased(turns: dict, weights: np.ndarray) -> dict:
     return out
 
 
-def key_count(n_src: int, rate: float) -> int:
-    """Scene keys for a take of `n_src` model frames: up to the first scene frame at or past
-    the last model frame, so the last key reaches the end of the speech at any rate (a 1.4 s
-    take at 1 fps is keyed at 0, 1 and 2 s, not at 0 and 1 s only)."""
+def key_count(n_src: int, rate: float, model_fps: float) -> int:
+    """Scene keys for a take of `n_src` model frames at `model_fps`: up to the first scene
+    frame at or past the last model frame, so the last key reaches the end of the speech at
+    any rate (a 1.4 s take at 1 fps is keyed at 0, 1 and 2 s, not at 0 and 1 s only)."""
     if n_src < 1:
         raise S2AGInputError("the take has no frames")
-    return int(np.ceil((n_src - 1) * rate / MODEL_FPS - 1e-9)) + 1
+    return int(np.ceil((n_src - 1) * rate / model_fps - 1e-9)) + 1
 
 
-def _held_to(directions: np.ndarray, n_keys: int, rate: float) -> np.ndarray:
+def _held_to(directions: np.ndarray, n_keys: int, rate: float, model_fps: float) -> np.ndarray:
     """(K, F, 9, 3) directions with the last frame held for as long as `n_keys` scene keys
     need (resampling keys no scene frame past the source's last frame)."""
-    need = int(np.ceil((n_keys - 1) * MODEL_FPS / rate - 1e-9)) + 1
+    need = int(np.ceil((n_keys - 1) * model_fps / rate - 1e-9)) + 1
     if need <= directions.shape[1]:
         return directions
     held = np.repeat(directions[:, -1:], need - directions.shape[1], axis=1)
@@ -112,28 +111,38 @@ def _held_to(directions: np.ndarray, n_keys: int, rate: float) -> np.ndarray:
 
 
 def solve_takes(probed: retarget.RigRest, mapping: dict, frame: np.ndarray, base_quats: dict,
-                dir_vec: np.ndarray, mean_dir_vec, shaping: Shaping, rate: float):
-    """Yield (take index, {bone: (N, 4) float32 whole local rotations at the scene rate}).
+                dir_vec: np.ndarray, mean_dir_vec, shaping: Shaping, rate: float,
+                model_fps: float):
+    """Yield (take index, {bone: (N, 4) float32 whole local rotations at the scene rate})
+    for (K, F, 27) directions at the model's `model_fps` (`Motion.fps`).
 
     Takes are solved in groups: one vectorised pass for short speech, bounded working memory
     for long speech. Solved at the scene's own frames: interpolating child-bone quaternions
-    between 15 fps keys drifts from the generated directions on fast swings; directions
-    resample cleanly.
+    between the model's frames drifts from the generated directions on fast swings;
+    directions resample cleanly.
     """
     directions = shaped_directions(dir_vec, mean_dir_vec, shaping.expressiveness,
                                    shaping.mirror)
     k, n_src = directions.shape[:2]
-    n_keys = key_count(n_src, rate)
-    directions = _held_to(directions, n_keys, rate)
+    n_keys = key_count(n_src, rate, model_fps)
+    directions = _held_to(directions, n_keys, rate, model_fps)
     weights = ease_weights(n_keys, rate, shaping.blend_in_s, shaping.blend_out_s)
-    group = max(1, int(RETARGET_FRAMES // max(n_src * rate / MODEL_FPS, 1.0)))
+    group = max(1, int(RETARGET_FRAMES // max(n_src * rate / model_fps, 1.0)))
     for first in range(0, k, group):
         part = directions[first:first + group]
         turns = retarget.retarget_ted(probed, mapping, part.reshape(part.shape[:2] + (27,)),
-                                      None, frame, MODEL_FPS, rate)
+                                      None, frame, model_fps, rate)
         turns = {bone: q[..., :n_keys, :] for bone, q in turns.items()}
         if not np.all(weights == 1.0):
             turns = eased(turns, weights)
         quats = retarget.compose_on_current(base_quats, turns)
         for i in range(len(part)):
             yield first + i, {bone: q[i] for bone, q in quats.items()}
+
+
+def take_bvh_text(motion, mean_dir_vec, shaping: Shaping, sample: int) -> str:
+    """The 10-joint BVH of one take as shaped (Expressiveness, Mirror; no easing, which is
+    the rig's), at the model's frame rate."""
+    directions = shaped_directions(motion.trimmed(), mean_dir_vec, shaping.expressiveness,
+                                   shaping.mirror)[sample]
+    return bvh.ten_joint_bvh_text(directions.reshape(-1, 27), motion.fps)

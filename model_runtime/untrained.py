@@ -13,12 +13,13 @@ from .weights import ModelBundle
 
 
 def untrained_bundle(text: str = "", seed: int = 0, n_speakers: int = 5,
-                     preset_name: str = "compact") -> ModelBundle:
+                     preset_name: str = "compact", **config) -> ModelBundle:
+    """`config`: changes to the preset (a frame rate, a window, a variant)."""
     import torch
 
     from .model_torch import PoseGenerator, build_discriminator, canonical_tensors
     vocab = Vocab.from_words(tokenize(text))
-    cfg = preset(preset_name, n_words=len(vocab), n_speakers=n_speakers)
+    cfg = preset(preset_name, n_words=len(vocab), n_speakers=n_speakers, **config)
     torch.manual_seed(seed)
     gen, disc = PoseGenerator(cfg).eval(), build_discriminator(cfg).eval()
     return ModelBundle(

@@ -38,7 +38,6 @@ from ..model_runtime.generate import DEFAULT_MODEL
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
-from ..model_runtime.timing import FPS as MODEL_FPS
 from . import audio_source, mannequin, pipeline, preview, rig, weights_cache
 
 PROG = "s2ag"
@@ -596,11 +595,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
                 atomic_file.write_atomically(partials[batch.RECOGNISED_WORDS],
                                              lambda f: f.write(found + "\n"), text=True)
             if "bvh" in partials:
-                directions = take_keys.shaped_directions(
-                    motion.trimmed(), job.bundle.mean_dir_vec, job.shaping.expressiveness,
-                    job.shaping.mirror)[a.sample]
-                bvh.write_text(partials["bvh"], bvh.ten_joint_bvh_text(
-                    directions.reshape(-1, 27), MODEL_FPS), overwrite=True)
+                bvh.write_text(partials["bvh"], take_keys.take_bvh_text(
+                    motion, job.bundle.mean_dir_vec, job.shaping, a.sample), overwrite=True)
             if "rig_bvh" in partials:
                 _export_rig_bvh(obj, partials["rig_bvh"], first, last)
             if "blend" in partials:
@@ -655,7 +651,7 @@ def _disk_estimate(opts: Options, pair, job, obj) -> dict:
         opts.plan[pair.name], len(job.request.speech) / job.request.sample_rate,
         job.fps[0] / job.fps[1], job.request.n_samples,
         len({b for b in job.mapping.values() if b}), len(obj.data.bones), width * height,
-        blend_in)
+        blend_in, model_fps=job.bundle.config.fps)
 
 
 # --------------------------------------------------------------------------- main

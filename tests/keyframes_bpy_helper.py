@@ -323,10 +323,10 @@ def measure(obj, mapping, expected_world, frame_start, n_frames, limb_end=None):
     return float(np.degrees(err.max()))
 
 
-def retarget_object(obj, mapping, ted, frame, scene_rate=None):
+def retarget_object(obj, mapping, ted, frame, scene_rate=None, model_fps=15):
     """The add-on's solve: the rig as Blender evaluates it, turns composed on its pose."""
     probed, current = rig.probe(obj, mapping)
-    turns = retarget.retarget_ted(probed, mapping, ted, None, frame, 15, scene_rate)
+    turns = retarget.retarget_ted(probed, mapping, ted, None, frame, model_fps, scene_rate)
     return retarget.compose_on_current(current, turns)
 
 

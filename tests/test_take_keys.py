@@ -15,6 +15,7 @@ from model_runtime.errors import S2AGInputError
 from model_runtime.skeleton import TED_MEAN_DIR_VEC
 
 RATE = 24.0
+MODEL_FPS = 15     # ted_motion's
 
 
 def test_ease_weights_rise_and_fall_smoothly():
@@ -53,7 +54,7 @@ def _solve(rig, ted, shaping):
     frame = retarget.character_frame(rig, MAPPING)
     base = {b: retarget.IDENTITY for b in MAPPING.values()}
     (_, keys), = take_keys.solve_takes(rig, MAPPING, frame, base, ted[None], TED_MEAN_DIR_VEC,
-                                       shaping, RATE)
+                                       shaping, RATE, MODEL_FPS)
     return keys
 
 
@@ -68,7 +69,7 @@ def test_t_pose_and_a_pose_rigs_agree_after_the_blend_and_start_and_end_at_their
     rigs = {arms: humanoid(arms) for arms in ("T", "A")}
     keys = {arms: _solve(rig, ted, shaping) for arms, rig in rigs.items()}
     n = len(keys["T"]["upper_arm.L"])
-    assert n == take_keys.key_count(60, RATE)
+    assert n == take_keys.key_count(60, RATE, MODEL_FPS)
     rest = {arms: _directions(rig, {}, 0) for arms, rig in rigs.items()}
     for arms, rig in rigs.items():        # the first and last keys are the rig's own pose
         for f in (0, n - 1):
@@ -92,11 +93,11 @@ def test_the_last_key_reaches_the_end_of_the_speech_at_any_rate(rate, keys):
     frame = retarget.character_frame(rig, MAPPING)
     base = {b: retarget.IDENTITY for b in MAPPING.values()}
     (_, got), = take_keys.solve_takes(rig, MAPPING, frame, base, ted[None], TED_MEAN_DIR_VEC,
-                                      take_keys.Shaping(blend_in_s=0.0), rate)
+                                      take_keys.Shaping(blend_in_s=0.0), rate, MODEL_FPS)
     n = len(got["upper_arm.L"])
-    assert n == keys == take_keys.key_count(21, rate)
+    assert n == keys == take_keys.key_count(21, rate, MODEL_FPS)
     assert (n - 1) / rate >= 20 / 15 - 1e-9 > (n - 2) / rate   # the first key past the end
     last, = take_keys.solve_takes(rig, MAPPING, frame, base, ted[None, -1:], TED_MEAN_DIR_VEC,
-                                  take_keys.Shaping(blend_in_s=0.0), rate)
+                                  take_keys.Shaping(blend_in_s=0.0), rate, MODEL_FPS)
     for bone, q in got.items():                  # the last key holds the last generated pose
         assert abs(abs(float(np.dot(q[-1], last[1][bone][0]))) - 1) < 1e-5
