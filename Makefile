@@ -3,6 +3,7 @@
 #   make demo       the bundled speech -> the demo mannequin keyed: out/s2ag_demo.{blend,bvh,rig.bvh,mp4}
 #   make test       ruff, then the test suite (sets up .venv, the other Blenders and system
 #                   packages first)
+#   make test-fast  the tests that run no Blender (pytest -m "not bpy"), under a minute
 #   make blenders   Blender 4.2 LTS, 4.5 LTS and 5.2 LTS as bpy modules, for their tests
 #   make lint       ruff only
 #   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
@@ -49,7 +50,7 @@ WHEEL_PLATFORMS := manylinux2014_x86_64 macosx_10_13_universal2 win_amd64
 WHEEL_PYTHONS := 3.11 3.13
 WHEELS_STAMP := $(WHEELS_DIR)/.s2ag-$(shell echo "$(POCKETSPHINX) $(WHEEL_PLATFORMS) $(WHEEL_PYTHONS)" | md5sum | cut -c1-8)
 
-.PHONY: venv sysdeps blenders test lint demo bench figures extension wheels clean distclean
+.PHONY: venv sysdeps blenders test test-fast lint demo bench figures extension wheels clean distclean
 
 venv: $(VENV_STAMP) $(NP2_STAMP)
 
@@ -117,6 +118,10 @@ lint: venv
 test: venv blenders sysdeps wheels
 	$(PY) -m ruff check .
 	S2AG_REQUIRE_BLENDERS=1 $(PY) -m pytest tests -q
+
+# The tests that run no Blender (not marked `bpy`, tests/conftest.py): the quick loop.
+test-fast: venv
+	$(PY) -m pytest tests -q -m "not bpy"
 
 # The whole main job headless: bundled speech + transcript -> mannequin -> .blend, BVH, MP4.
 # It replaces its own files in out/ (--overwrite), nothing else.

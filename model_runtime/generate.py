@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import audio, backend, bundled, sphinx_align, synthesis
+from .defaults import DEFAULTS
 from .timing import SAMPLE_RATE
 from .errors import S2AGInputError
 from .synthesis import Motion, Style
@@ -40,7 +41,7 @@ class Request:
     speech: str | Path | np.ndarray        # a WAV path, or mono samples at `sample_rate`
     text: str | list | None = None         # plain text (aligned automatically) or timed words
     sample_rate: int = SAMPLE_RATE               # only for samples given as an array
-    n_samples: int = 1                     # style samples (K takes from one pass)
+    n_samples: int = DEFAULTS.n_samples    # style samples (K takes from one pass)
     style: Style | None = None
     seed_pose: np.ndarray | None = None    # (27,) or (4, 27) unit directions, TED frame
     line_timings: list | None = None       # [(start_s, end_s, text)] from subtitles

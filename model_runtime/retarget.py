@@ -10,7 +10,7 @@ Conventions, exactly:
 - Pose model: Blender's bone chain with default options, location and scale left alone:
   pose[b] = pose[parent] @ inv(rest[parent]) @ rest[b] @ R(q[b]), a bone inheriting a share
   `follow` (default 1) of its parent's rotation. Constraints and drivers are not read from
-  plain data; the bpy layer's `keyframes.probe_rig` measures them instead and hands over a
+  plain data; the bpy layer's `rig.probe` measures them instead and hands over a
   RigRest of the mapped bones whose "rest" is their evaluated current pose and whose parents
   are the bones they really follow (see `compose_on_current`).
 - A bone's direction is its Y axis (head -> tail), unless that axis is more than 30 degrees

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import bvh, retarget, skeleton
+from .defaults import DEFAULTS
 from .errors import S2AGInputError
 
 RETARGET_FRAMES = 20_000   # scene frames of all takes solved in one vectorised pass
@@ -30,10 +31,10 @@ class Shaping:
     blend_out_s: seconds to ease back to the start pose at the end (None or 0: it ends as
     generated)."""
 
-    expressiveness: float = 1.0
-    mirror: bool = False
-    blend_in_s: float = 0.5
-    blend_out_s: float | None = None
+    expressiveness: float = DEFAULTS.expressiveness
+    mirror: bool = DEFAULTS.mirror
+    blend_in_s: float = DEFAULTS.blend_in_s if DEFAULTS.start_from_current else 0.0
+    blend_out_s: float | None = DEFAULTS.blend_out_s if DEFAULTS.return_to_start else None
 
     def __post_init__(self):
         for name, v in (("the blend in", self.blend_in_s), ("the blend out", self.blend_out_s)):

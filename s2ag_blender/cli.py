@@ -32,9 +32,9 @@ import bpy
 
 from ..model_runtime import (atomic_file, batch, bundled, bvh, sphinx_align, styles,
                              subtitles, take_keys, weights)
+from ..model_runtime.defaults import DEFAULTS as D
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
 from ..model_runtime.errors import S2AGInputError
-from ..model_runtime.generate import DEFAULT_MODEL
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -115,25 +115,30 @@ def build_parser() -> argparse.ArgumentParser:
                      help="print the weights' styles, their names and labels, the default, "
                      "the file, its licence and the count, and exit")
     sty.add_argument("--samples", type=int, default=None, help="style samples made in one "
-                     "pass, each a take (action) on the rig (default 8)")
-    sty.add_argument("--sample", type=int, default=0, help="the take the rig plays and the "
-                     "BVH/MP4 show (default 0)")
-    sty.add_argument("--seed", type=int, default=0, help="random seed (same seed, same takes)")
-    sty.add_argument("--variation", type=float, default=1.0,
-                     help="how far takes stray from the style, 0 = its mean (default 1)")
-    sty.add_argument("--expressiveness", type=float, default=1.0,
-                     help="scales motion around the mean pose (default 1)")
+                     f"pass, each a take (action) on the rig (default {D.n_samples})")
+    sty.add_argument("--sample", type=int, default=D.sample, help="the take the rig plays and the "
+                     f"BVH/MP4 show (default {D.sample})")
+    sty.add_argument("--seed", type=int, default=D.seed,
+                     help="random seed (same seed, same takes)")
+    sty.add_argument("--variation", type=float, default=D.variation,
+                     help=f"how far takes stray from the style, 0 = its mean (default "
+                     f"{D.variation:g})")
+    sty.add_argument("--expressiveness", type=float, default=D.expressiveness,
+                     help=f"scales motion around the mean pose (default {D.expressiveness:g})")
     sty.add_argument("--mirror", action="store_true", help="swap left and right")
-    sty.add_argument("--start-from", choices=("current", "neutral"), default="current",
+    start = "current" if D.start_from_current else "neutral"
+    sty.add_argument("--start-from", choices=("current", "neutral"), default=start,
                      help="current: the take starts in the rig's pose at the start frame and "
                      "eases into talking over --blend-in; neutral: it starts in the model's "
-                     "own talking pose (default current)")
-    sty.add_argument("--blend-in", type=float, default=0.5,
-                     help="seconds to ease from the current pose into talking (default 0.5)")
+                     f"own talking pose (default {start})")
+    sty.add_argument("--blend-in", type=float, default=D.blend_in_s,
+                     help="seconds to ease from the current pose into talking (default "
+                     f"{D.blend_in_s:g})")
     sty.add_argument("--return-to-start", action="store_true",
                      help="ease back to the starting pose at the end of the speech")
-    sty.add_argument("--blend-out", type=float, default=0.5,
-                     help="seconds to ease back with --return-to-start (default 0.5)")
+    sty.add_argument("--blend-out", type=float, default=D.blend_out_s,
+                     help=f"seconds to ease back with --return-to-start (default "
+                     f"{D.blend_out_s:g})")
     sty.add_argument("--seed-bvh", type=Path, help="condition the model on a pose from this "
                      "BVH (default: the model's own talking pose)")
     sty.add_argument("--seed-bvh-frame", type=int, help="its frame (default 0)")
@@ -142,8 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help=f"the bundled model: {bundled.described()}")
     mdl.add_argument("--weights", type=Path, help="weights file (.safetensors or the authors' "
                      "checkpoint; default: the bundled --model)")
-    mdl.add_argument("--engine", default="auto", choices=("auto", "numpy", "torch"),
-                     help="auto: torch when importable, else numpy (default auto)")
+    mdl.add_argument("--engine", default=D.engine, choices=("auto", "numpy", "torch"),
+                     help=f"auto: torch when importable, else numpy (default {D.engine})")
     ap.add_argument("--verbose", action="store_true", help="show Blender's own render log")
     return ap
 
@@ -310,7 +315,7 @@ def _check_side_by_side_styles(args, kinds) -> None:
         if "mp4" not in kinds:
             raise UsageError("--side-by-side-styles lays the styles side by side in the MP4 "
                              "preview: add mp4 to --outputs")
-    args.samples = 8 if args.samples is None else args.samples
+    args.samples = D.n_samples if args.samples is None else args.samples
     args.side_by_side = 1 if args.side_by_side is None else args.side_by_side
 
 
@@ -392,8 +397,6 @@ def _choices(scene, obj, pair, opts: Options, strip, bar=None) -> pipeline.Choic
     from the file where this Blender has no audio library; a pair without text: the words
     recognised in it)."""
     a = opts.args
-    if opts.fps is not None:
-        scene.render.fps, scene.render.fps_base = opts.fps
     # The whole file, read as a file (the strip would cut it to whole frames, and its messages
     # would speak of a strip the user never made); the takes are named after the strip.
     speech = audio_source.from_file(str(Path(pair.audio).resolve()), scene.frame_start)
@@ -408,9 +411,10 @@ def _choices(scene, obj, pair, opts: Options, strip, bar=None) -> pipeline.Choic
     else:
         track = subtitles.read_text_file(Path(pair.text).resolve())
     return pipeline.Choices(
-        obj=obj, speech=speech, track=track,
+        obj=obj, speech=speech, track=track, fps=(scene.render.fps, scene.render.fps_base),
+        bone_map=rig.mapping_rows(scene.s2ag),   # the mapping saved in the --blend, if any
         weights_path=str(a.weights.resolve()) if a.weights else "",
-        model=a.model or DEFAULT_MODEL, engine=a.engine,
+        model=a.model or D.model, engine=a.engine,
         style=a.style, styles=tuple(opts.styles), n_samples=a.samples, seed=a.seed,
         variation=a.variation,
         shaping=opts.shaping,
@@ -565,6 +569,8 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     scene = bpy.context.scene
     strip = _add_speech(scene, Path(pair.audio))
     bar.update("reading", 0.0)
+    if opts.fps is not None:
+        scene.render.fps, scene.render.fps_base = opts.fps
     choices = _choices(scene, obj, pair, opts, strip, bar)
     job = pipeline.prepare(bpy.context, saving="blend" in opts.plan[pair.name],
                            choices=choices)
@@ -706,7 +712,7 @@ def _weights_file(args) -> Path:
     if args.weights is not None and args.model is not None:
         raise UsageError("--model picks a bundled model and --weights a file: give one of them")
     return weights_cache.weights_file(str(args.weights.resolve()) if args.weights else "",
-                                      args.model or DEFAULT_MODEL)
+                                      args.model or D.model)
 
 
 def _style_names(bundle, indices) -> list[str]:

@@ -6,8 +6,7 @@ Per batch of K style samples, with keys solved by `model_runtime.take_keys` on t
 
     switches = rigify_fk_switches(obj, mapping.values())    # {} on non-Rigify rigs
     for k in range(K):
-        take = write_take(obj, name_k, keys_k, start, fps, fps_base, src_fps=fps / fps_base,
-                          constants=switches)
+        take = write_take(obj, name_k, keys_k, start, fps, fps_base, constants=switches)
     assign_take(obj, chosen_take)                            # or nla=True / push_to_nla
 
 - A take is always a NEW Action (`bpy.data.actions.new` makes the name unique: "Take" becomes
@@ -16,9 +15,9 @@ Per batch of K style samples, with keys solved by `model_runtime.take_keys` on t
   rig survive saving; delete the ones you do not want.
 - Channels: `pose.bones["<bone>"].rotation_quaternion`, indices 0-3 (w, x, y, z), grouped by
   bone name, BEZIER keys with AUTO_CLAMPED handles, one key per scene frame.
-- Time: source frames at `src_fps` (15) are slerped to the scene rate fps / fps_base (24,
-  24000/1001 = 23.976, 25, 30, 60...): key k sits at frame_start + k, k = 0..N-1, with
-  N = floor((F - 1) * rate / src_fps) + 1, so the last key is at or just before the last sample.
+- Time: key k sits at frame_start + k. The add-on's keys are solved at the scene's rate
+  (`take_keys.solve_takes`) and written as they are; keys at another rate (`src_fps`) are
+  slerped to the scene rate fps / fps_base first, N = floor((F - 1) * rate / src_fps) + 1.
 - Rotation mode is not animated data: quaternion keys do nothing on a bone left in an Euler or
   axis-angle mode. `write_take(set_rotation_mode=True)` (the default) switches the keyed bones
   to 'QUATERNION'; Blender converts the current value, so the pose does not jump. The bones it
@@ -133,16 +132,18 @@ def _write_keys(fcurve, frames: np.ndarray, values: np.ndarray, settings) -> Non
 
 
 def write_take(obj, action_name: str, bone_quats, frame_start: float, scene_fps_num: float,
-               scene_fps_base: float = 1.0, src_fps: float = 15, nla: bool = False,
+               scene_fps_base: float = 1.0, src_fps: float | None = None, nla: bool = False,
                set_rotation_mode: bool = True, constants=None):
-    """A new Action keying bone_quats (bone -> (F, 4) at src_fps) from frame_start on.
+    """A new Action keying bone_quats (bone -> (F, 4) at src_fps; None: at the scene rate)
+    from frame_start on.
 
     constants: data path -> value keyed once at frame_start (e.g. `rigify_fk_switches`).
     nla: also push the take onto a new NLA track (`push_to_nla`). The take is not assigned to
     the rig; `assign_take` does that. Returns the Action (its name may have gained .001).
     """
     check_armature(obj)
-    keys = _resampled(obj, bone_quats, src_fps, _scene_rate(scene_fps_num, scene_fps_base))
+    rate = _scene_rate(scene_fps_num, scene_fps_base)
+    keys = _resampled(obj, bone_quats, rate if src_fps is None else src_fps, rate)
     n = len(next(iter(keys.values())))
     frames = float(frame_start) + np.arange(n, dtype=np.float64)
     settings = _key_settings()

@@ -21,10 +21,10 @@ import numpy as np
 from ..model_runtime import (backend, blas_kernels, bvh, memory_budget, retarget, subtitles,
                              take_keys, weights)
 from ..model_runtime.bone_map import SLOTS
+from ..model_runtime.defaults import DEFAULTS
 from ..model_runtime.errors import S2AGInputError, listed
 from ..model_runtime import sphinx_align
-from ..model_runtime.generate import (DEFAULT_MODEL, Request, aligned_words, generate,
-                                      quiet_speech_warning)
+from ..model_runtime.generate import Request, aligned_words, generate, quiet_speech_warning
 from ..model_runtime.synthesis import Motion, Style
 from ..model_runtime.timing import SAMPLE_RATE
 from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
@@ -60,24 +60,26 @@ class Job:
 @dataclass(frozen=True)
 class Choices:
     """What to animate and how: the panel's settings (`choices_from_settings`) or the command
-    line's options, one typed path into `prepare`. The bone mapping is the scene's list
-    (`scene.s2ag.bone_map`; empty: detected) on both paths."""
+    line's options, one typed path into `prepare`, which reads no panel setting. Unset
+    fields are `DEFAULTS`'."""
 
     obj: object                    # the armature
     speech: audio_source.Speech    # 16 kHz samples, name, the frame the keys start at
     track: subtitles.TextTrack
+    fps: tuple = (24, 1.0)         # the scene's (fps, fps_base): the keys' rate
+    bone_map: tuple = ()           # ((slot, bone), ...); empty: detected on the rig
     weights_path: str = ""         # "" : the bundled `model`
-    model: str = DEFAULT_MODEL     # a key of generate.BUNDLED_WEIGHTS
-    engine: str = "auto"
+    model: str = DEFAULTS.model    # a name in bundled.MODELS
+    engine: str = DEFAULTS.engine
     style: object = None           # a style of the weights by index or name; None: the default
     styles: tuple = ()             # several styles, one take each (then n_samples is unused)
-    n_samples: int = 8
-    seed: int = 0
-    variation: float = 1.0
+    n_samples: int = DEFAULTS.n_samples
+    seed: int = DEFAULTS.seed
+    variation: float = DEFAULTS.variation
     shaping: take_keys.Shaping = take_keys.Shaping()
     seed_bvh: tuple | None = None  # (path, frame): condition the model on that pose
     nla: bool = False
-    chosen_sample: int = 0         # the take the rig plays
+    chosen_sample: int = DEFAULTS.sample   # the take the rig plays
     text_frame: int = 0            # the frame text strips are timed from (the speech's)
 
 
@@ -99,7 +101,8 @@ def choices_from_settings(context) -> Choices:
         raise S2AGInputError("the style chosen in the S2AG panel is not in these weights: "
                              "pick one of theirs")
     return Choices(
-        obj=obj, speech=speech, track=track,
+        obj=obj, speech=speech, track=track, fps=(scene.render.fps, scene.render.fps_base),
+        bone_map=rig.mapping_rows(settings),
         weights_path=bpy.path.abspath(settings.weights_path) if settings.weights_path else "",
         model=settings.model,
         engine=settings.engine, style=settings.style, n_samples=int(settings.n_samples),
@@ -129,10 +132,10 @@ def _probe_at(scene, obj, mapping, frame: int):
             scene.frame_set(here, subframe=sub)
 
 
-def _mapping(obj, settings) -> tuple[dict, list, dict | None]:
-    """(mapped slots, warnings, the detected mapping when the panel's list was empty)."""
-    detected = None if len(settings.bone_map) else rig.detect_mapping(obj)
-    full, notes = (detected, []) if detected else rig.mapping_from_settings(obj, settings)
+def _mapping(obj, rows) -> tuple[dict, list, dict | None]:
+    """(mapped slots, warnings, the detected mapping when no rows were given)."""
+    detected = None if rows else rig.detect_mapping(obj)
+    full, notes = (detected, []) if detected else rig.mapping_from_rows(obj, rows)
     mapped = {s: b for s, b in full.items() if b}
     missing = [s for s in SLOTS if s not in mapped]
     if not mapped:
@@ -160,7 +163,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     scene = context.scene
     c = choices or choices_from_settings(context)
     rig.check_armature(c.obj)
-    mapping, warnings, detected = _mapping(c.obj, scene.s2ag)
+    mapping, warnings, detected = _mapping(c.obj, c.bone_map)
     key, bundle = weights_cache.bundle_for(weights_cache.weights_file(c.weights_path, c.model))
     backend.engine_name(c.engine)  # a missing torch fails now; it loads in run()
     speakers = [weights.style_index(bundle, x) for x in (c.styles or [c.style])]
@@ -181,7 +184,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     seed = None if c.seed_bvh is None else bvh.seed_pose_from_bvh(*c.seed_bvh,
                                                                   bundle.mean_dir_vec)
     k = len(speakers) if c.styles else c.n_samples
-    rate = audio_source.scene_fps(scene)
+    rate = c.fps[0] / c.fps[1]
     need = memory_budget.estimate(speech.duration_s, rate, k,
                                   len({b for b in mapping.values() if b}), saving)
     if note := memory_budget.check(need, speech.duration_s, rate, k):
@@ -196,7 +199,7 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
     return Job(request=request, bundle=bundle, bundle_key=key, engine_choice=c.engine,
                obj_name=c.obj.name, probed=probed, mapping=mapping, frame=frame,
                base_quats=base, frame_start=speech.start_frame,
-               fps=(scene.render.fps, scene.render.fps_base),
+               fps=tuple(c.fps),
                take_names=[take_name(speech.name, labels[i], i) for i in range(k)],
                shaping=c.shaping, nla=c.nla, chosen_sample=min(c.chosen_sample, k - 1),
                style_name=style_name, take_styles=take_styles, warnings=warnings,

@@ -13,6 +13,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, PointerProperty, StringProperty)
 
 from ..model_runtime import bundled, styles
+from ..model_runtime.defaults import DEFAULTS as D
 from ..model_runtime.generate import BUNDLED_DEFAULT_STYLE
 from ..model_runtime.subtitles import described_formats
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -95,7 +96,8 @@ class S2AG_Settings(bpy.types.PropertyGroup):
         items=(('STRIPS', "Text Strips", "The scene's text strips, timed as they lie"),
                ('FILE', "File", f"{described_formats().capitalize()}; untimed text is "
                 "aligned automatically"),
-               ('TEXT_BLOCK', "Text Block", "A text in the Text Editor (plain, SRT or VTT)")))
+               ('TEXT_BLOCK', "Text Block", "A text in the Text Editor: "
+                f"{described_formats()}, recognised by what it holds")))
     text_channel: IntProperty(name="Channel", min=0, max=128, default=0,
                               description="Only text strips in this channel (0: all channels)")
     text_file: StringProperty(name="Text File", subtype='FILE_PATH')
@@ -108,35 +110,35 @@ class S2AG_Settings(bpy.types.PropertyGroup):
     bone_map_index: IntProperty(name="Active Slot")
 
     # --- style
-    n_samples: IntProperty(name="Style Samples", default=8, min=1, max=MAX_SAMPLES,
+    n_samples: IntProperty(name="Style Samples", default=D.n_samples, min=1, max=MAX_SAMPLES,
                            description="How many takes one run makes (one batched pass)")
-    style_sample: IntProperty(name="Style Sample", default=0, min=0, max=MAX_SAMPLES - 1,
+    style_sample: IntProperty(name="Style Sample", default=D.sample, min=0, max=MAX_SAMPLES - 1,
                               update=_style_sample_changed,
                               description="Which take of the latest run the rig plays")
-    seed: IntProperty(name="Seed", default=0, min=0,
+    seed: IntProperty(name="Seed", default=D.seed, min=0,
                       description="The same seed gives the same takes")
-    variation: FloatProperty(name="Variation", default=1.0, min=0.0, soft_max=2.0,
+    variation: FloatProperty(name="Variation", default=D.variation, min=0.0, soft_max=2.0,
                              description="How far the takes stray from the style "
                              "(0: the style's mean)")
     style: EnumProperty(name="Style", items=_style_items, default=BUNDLED_DEFAULT_STYLE,
                         description="A style stored in the weights (default: a neutral one)")
-    expressiveness: FloatProperty(name="Expressiveness", default=1.0, min=0.0, soft_max=2.0,
+    expressiveness: FloatProperty(name="Expressiveness", default=D.expressiveness, min=0.0, soft_max=2.0,
                                   description="Scales the motion around the mean pose "
                                   "(1: as generated)")
-    mirror: BoolProperty(name="Mirror", default=False,
+    mirror: BoolProperty(name="Mirror", default=D.mirror,
                          description="Swap the character's left and right")
     start_from: EnumProperty(
-        name="Start From", default='CURRENT',
+        name="Start From", default='CURRENT' if D.start_from_current else 'NEUTRAL',
         items=(('CURRENT', "Current Pose", "The take starts in the rig's pose at the start "
                 "frame and eases into talking over Blend In"),
                ('NEUTRAL', "Talking Pose", "The take starts in the model's own talking pose")),
         description="Where the take starts")
-    blend_in: FloatProperty(name="Blend In (s)", default=0.5, min=0.0, max=MAX_BLEND_S,
+    blend_in: FloatProperty(name="Blend In (s)", default=D.blend_in_s, min=0.0, max=MAX_BLEND_S,
                             description="Seconds to ease from the current pose into talking")
-    return_to_start: BoolProperty(name="Return to Start Pose", default=False,
+    return_to_start: BoolProperty(name="Return to Start Pose", default=D.return_to_start,
                                   description="Ease back to the starting pose at the end of "
                                   "the speech")
-    blend_out: FloatProperty(name="Blend Out (s)", default=0.5, min=0.0, max=MAX_BLEND_S,
+    blend_out: FloatProperty(name="Blend Out (s)", default=D.blend_out_s, min=0.0, max=MAX_BLEND_S,
                               description="Seconds to ease back to the starting pose")
     seed_bvh: StringProperty(name="Seed BVH", subtype='FILE_PATH',
                              description="Condition the model on a pose in this BVH file "
@@ -146,7 +148,7 @@ class S2AG_Settings(bpy.types.PropertyGroup):
 
     # --- model and output
     model: EnumProperty(
-        name="Model", default=bundled.DEFAULT_MODEL,
+        name="Model", default=D.model,
         items=tuple((m.name, m.label, m.description[0].upper() + m.description[1:])
                     for m in bundled.MODELS),
         description="The bundled model, used when no Weights file is chosen")
@@ -154,7 +156,7 @@ class S2AG_Settings(bpy.types.PropertyGroup):
                                  description="A .safetensors weights file or the authors' "
                                  "checkpoint (empty: the bundled Model)")
     engine: EnumProperty(
-        name="Engine", default='auto',
+        name="Engine", default=D.engine,
         items=(('auto', "Auto", "torch when installed, else numpy"),
                ('numpy', "NumPy", "Runs everywhere, no extra packages"),
                ('torch', "PyTorch", "Needs torch installed in Blender's Python")))

@@ -228,20 +228,25 @@ def detect_mapping(obj) -> dict:
     return bone_map.detect(names, parents=bone_parents(obj), vrm_humanoid=vrm_humanoid(obj))
 
 
-def mapping_from_settings(obj, settings) -> tuple[dict, list]:
-    """({slot: bone or None}, [notes]) from the panel's list; bones the rig lacks are dropped
-    with a note. An empty list means: detect."""
-    if not len(settings.bone_map):
+def mapping_rows(settings) -> tuple:
+    """The panel's mapping list as ((slot, bone), ...); empty: detect."""
+    return tuple((row.slot, row.bone) for row in settings.bone_map)
+
+
+def mapping_from_rows(obj, rows) -> tuple[dict, list]:
+    """({slot: bone or None}, [notes]) from (slot, bone) rows; bones the rig lacks are
+    dropped with a note. No rows means: detect."""
+    if not rows:
         return detect_mapping(obj), []
     mapping = {slot: None for slot in bone_map.SLOTS}
     notes = []
-    for row in settings.bone_map:
-        if row.slot not in mapping or not row.bone:
+    for slot, bone in rows:
+        if slot not in mapping or not bone:
             continue
-        if row.bone in obj.data.bones:
-            mapping[row.slot] = row.bone
+        if bone in obj.data.bones:
+            mapping[slot] = bone
         else:
-            notes.append(f"{row.slot} -> '{row.bone}' (no such bone)")
+            notes.append(f"{slot} -> '{bone}' (no such bone)")
     return mapping, notes
 
 

@@ -46,3 +46,30 @@ def data_dir() -> Path:
         pytest.fail(f"shared data not found at {DATA}; clone the repo beside shared/ or set "
                     "S2AG_SHARED")
     return DATA
+
+
+# Test files that run Blender (the bpy module, in-process or in subprocesses): marked `bpy`,
+# so `make test-fast` (`-m "not bpy"`) leaves them out. A file importing one of the bpy
+# drivers' helpers is marked too.
+BPY_TEST_FILES = {"test_addon_animate.py", "test_addon_rig_layouts.py", "test_addon_transcribe.py",
+                  "test_blender_versions.py", "test_builds.py", "test_cli.py",
+                  "test_extension.py", "test_keyframes_bpy.py"}
+_BPY_HELPERS = ("addon_support", "cli_support", "blender_install_helper",
+                "keyframes_bpy_helper", "build_extension")
+
+
+def _runs_blender(path: Path) -> bool:
+    if path.name in BPY_TEST_FILES:
+        return True
+    source = path.read_text(encoding="utf-8")
+    return any(f"import {h}" in source or f"from {h} import" in source for h in _BPY_HELPERS)
+
+
+def pytest_collection_modifyitems(config, items):
+    seen: dict = {}
+    for item in items:
+        path = Path(str(item.fspath))
+        if path not in seen:
+            seen[path] = _runs_blender(path)
+        if seen[path]:
+            item.add_marker(pytest.mark.bpy)

@@ -46,7 +46,7 @@ def test_both_engines_generate_the_same_motion_from_real_speech(bundle):
 
 def test_styles_and_variation_change_the_motion(bundle):
     engine = backend.NumpyEngine(bundle.config, bundle.generator)
-    run = lambda **kw: generate(bundle, Request(SPEECH, TEXT, style=Style(**kw)),  # noqa: E731
+    run = lambda **kw: generate(bundle, Request(SPEECH, TEXT, n_samples=1, style=Style(**kw)),  # noqa: E731
                                 engine=engine).dir_vec[0]
     assert np.abs(run(speaker=0, variation=0.0) - run(speaker=5, variation=0.0)).max() > 1e-3
     assert np.abs(run(speaker=0, seed=1) - run(speaker=0, seed=2)).max() > 1e-4

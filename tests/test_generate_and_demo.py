@@ -49,7 +49,7 @@ def test_generate_rejects_missing_or_mismatched_text(bundle, tmp_path):
 
 
 def test_motion_file_is_never_overwritten_silently(bundle, tmp_path):
-    m = generate(bundle, Request(demo.DEMO_SPEECH, demo.DEMO_TEXT.read_text()))
+    m = generate(bundle, Request(demo.DEMO_SPEECH, demo.DEMO_TEXT.read_text(), n_samples=1))
     path = save_motion(tmp_path / "take.npz", m)
     before = path.read_bytes()
     with pytest.raises(S2AGInputError, match="already exists"):
