@@ -172,7 +172,7 @@ def _rows(r: dict, k: int) -> list:
         _row("prepare: audio decode + inputs + rig probe", st["prepare"]),
         _row("  of which: audio decode (aud) + 16 kHz check", st["audio"]),
         _row("run: text alignment + features + synthesis", st["run"]),
-        _row("  of which: text alignment (plain text)", st["align"]),
+        _row("  of which: text alignment (pocketsphinx, plain text)", st["align"]),
         _row("  of which: audio + word features, all windows", st["features"]),
         _row(f"  of which: synthesis, numpy engine, K={k} (the rest)", synth),
         _row(f"write: retarget + bulk keys, {k} takes", st["write"]),
@@ -272,7 +272,9 @@ def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
     written, t["write"] = _timed(pipeline.write, ctx, job, motion)
     req = job.request
     wav = gen.load_speech(req.speech, req.sample_rate)
-    words, t["align"] = _timed(gen.timed_words, req.text, wav, req.line_timings)
+    (words, how), t["align"] = _timed(gen.aligned_words, req.text, wav, req.line_timings)
+    if how.method != "pocketsphinx":
+        print(f"note: the words were aligned by the {how.method} aligner", file=sys.stderr)
     geometry = syn.WindowGeometry.of(job.bundle.config)
     windows = syn.plan_windows(len(wav), geometry=geometry)
     _, t["features"] = _timed(syn.window_inputs, wav, words, vocab_cls.from_list(

@@ -291,7 +291,7 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
     if not words:
         raise AlignFailed("there are no words to align")
     duration = len(wav16k) / SAMPLE_RATE
-    decoder = decoder or _decoder()
+    decoder = decoder or _decoder(lm=None)
     names = []
     for i, word in enumerate(words):
         phones = pronunciation(decoder, word)
@@ -309,7 +309,7 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
     # the last sample), wider beams with a little silence around the speech.
     for attempt, pad in enumerate((0.0, ALIGN_PAD_S)):
         if attempt:
-            decoder = _decoder(**WIDE_BEAMS)
+            decoder = _decoder(lm=None, **WIDE_BEAMS)
             for name, word in zip(names, words):
                 if name != word:
                     decoder.add_word(name, pronunciation(decoder, word), True)
@@ -353,7 +353,7 @@ def _line_timings(line_timings) -> list[tuple[float, float, str]]:
 def _align_lines(lines, wav16k, report: Alignment, cancelled=None) -> list[TimedWord]:
     """Each cue's words inside its own span of audio (a little wider: cues start late)."""
     duration = len(wav16k) / SAMPLE_RATE
-    decoder = _decoder()
+    decoder = _decoder(lm=None)
     placed: list[TimedWord] = []
     for k, (start, end, line) in enumerate(lines):
         words = tokenize(line)
@@ -460,3 +460,15 @@ def word_lines(words, max_gap_s: float = 0.5, max_words: int = 8) -> list[tuple]
         else:
             lines.append([w])
     return [(line[0].start, line[-1].end, " ".join(w.word for w in line)) for line in lines]
+
+
+def words_in_order(found, truth) -> float:
+    """The share of the true words found in order (their longest common subsequence): how
+    much of a transcript recognition recovered."""
+    found, truth = [w.lower() for w in found], [w.lower() for w in truth]
+    row = [0] * (len(truth) + 1)
+    for x in found:
+        prev = 0
+        for j, y in enumerate(truth, start=1):
+            prev, row[j] = row[j], prev + 1 if x == y else max(row[j], row[j - 1])
+    return row[-1] / max(len(truth), 1)

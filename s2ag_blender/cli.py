@@ -848,6 +848,8 @@ class _Progress:
         for name, info in self.results:
             for kind, path in info["outputs"].items():
                 print(f"  {name}: {kind:8s} {path}")
+            if not info["words"].startswith("words aligned by pocketsphinx"):
+                print(f"  {name}: {info['words']}")   # no transcript, or the fallback aligner
         for name, reason in self.failed:
             print(f"  {name}: FAILED: {reason}")
         for note in self.opts.notes:

@@ -190,13 +190,19 @@ def _length(action) -> int:
     return int(round(end - start)) + 1
 
 
-class S2AG_OT_transcribe(S2AG_OT_animate):
+class S2AG_OT_transcribe(bpy.types.Operator):
     """Recognise the words of the speech and write them as timed text strips (or a Text
     block) to correct; Animate then uses them"""
 
     bl_idname = "s2ag.transcribe"
     bl_label = "Transcribe"
+    bl_options = {'REGISTER', 'UNDO'}
     starting = "Recognising speech..."
+    # Animate's worker, timer and Esc handling (borrowed: a registered operator class cannot
+    # be subclassed by another).
+    poll = S2AG_OT_animate.__dict__["poll"]
+    invoke, modal, cancel = S2AG_OT_animate.invoke, S2AG_OT_animate.modal, S2AG_OT_animate.cancel
+    _start, _stop, _fail = S2AG_OT_animate._start, S2AG_OT_animate._stop, S2AG_OT_animate._fail
 
     def _prepare(self, context):
         try:

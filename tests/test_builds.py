@@ -1,10 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The two zips one tree builds (tools/build_extension.py): the platform build without the
-CC BY-NC weights, which the Blender Extensions Platform can list, and the full build with
-them. Both pass Blender's validator (the script validates each); the platform build installs,
+"""The zips one tree builds (tools/build_extension.py): the platform build without the
+CC BY-NC weights (and without pocketsphinx), which the Blender Extensions Platform can list,
+and the full builds with them and pocketsphinx's wheels, one per platform. Both pass Blender's validator (the script validates each); the platform build installs,
 says that no model is installed, keys nothing until a weights file is chosen, and then works,
 in the panel and on the command line."""
 
+import subprocess
 import sys
 import tomllib
 import zipfile
@@ -32,18 +33,48 @@ def _manifest(zip_path):
 
 
 def test_the_platform_build_leaves_the_weights_out_and_names_its_licence(zips):
-    platform, full = zips
-    assert platform.name == "s2ag-0.1.0.zip" and full.name == "s2ag-0.1.0-full.zip"
+    platform, fulls = zips
+    assert platform.name == "s2ag-0.1.0.zip"
+    assert [f.name for f in fulls] == [f"s2ag-0.1.0-full-{p}.zip" for p in
+                                       ("linux_x64", "macos_arm64", "macos_x64", "windows_x64")]
     manifest, names = _manifest(platform)
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
-    assert not any(n.endswith(".safetensors") for n in names)
+    assert "wheels" not in manifest and "platforms" not in manifest   # every platform
+    assert not any(n.endswith((".safetensors", ".whl")) for n in names)
     assert "model_runtime/assets/speech/austen_0870.wav" in names    # public domain
-    full_manifest, full_names = _manifest(full)
-    assert full_manifest["license"] == ["SPDX:GPL-3.0-or-later", "SPDX:CC-BY-NC-4.0"]
-    weights = set(build_extension.WEIGHTS)
-    assert weights <= set(full_names)
-    assert set(names) == set(full_names) - weights
-    assert full.stat().st_size > 10 * platform.stat().st_size
+    tags = {"linux_x64": "manylinux", "macos_arm64": "universal2", "macos_x64": "universal2",
+            "windows_x64": "win_amd64"}
+    for full in fulls:
+        full_manifest, full_names = _manifest(full)
+        platform_name = full.stem.split("-full-")[1]
+        assert full_manifest["license"] == ["SPDX:GPL-3.0-or-later", "SPDX:CC-BY-NC-4.0",
+                                            "SPDX:BSD-2-Clause"]
+        assert platform_name.replace("_", "-") in full_manifest["platforms"]
+        wheels = [n for n in full_names if n.endswith(".whl")]
+        assert sorted(w.split("/")[-1].split("-")[2] for w in wheels) == ["cp311", "cp313"]
+        assert all(tags[platform_name] in w for w in wheels), wheels
+        assert {f"./{w}" for w in wheels} <= set(full_manifest["wheels"])
+        weights = set(build_extension.WEIGHTS)
+        assert weights <= set(full_names)
+        assert set(names) == set(full_names) - weights - set(wheels)
+        assert full.stat().st_size > 10 * platform.stat().st_size
+
+
+def test_the_linux_build_installs_its_pocketsphinx_wheel(zips, tmp_path):
+    linux = zips[1][0]
+    profile = tmp_path / "profile"
+    install(linux, profile)
+    found = sorted(profile.glob("**/site-packages/pocketsphinx/__init__.py"))
+    assert found, "Blender's installer did not unpack the wheel"
+    site = found[0].parents[1]
+    # Only the installed copy on the path (-S: not this venv's site-packages).
+    code = (f"import sys; sys.path.insert(0, {str(site)!r}); import pocketsphinx; "
+            "d = pocketsphinx.Decoder(samprate=16000, loglevel='FATAL'); "
+            "print(pocketsphinx.__file__, d.lookup_word('dashwood'))")
+    proc = subprocess.run([sys.executable, "-I", "-S", "-c", code], capture_output=True,
+                          text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(str(site)) and "D AE SH W UH D" in proc.stdout
 
 
 def test_the_platform_build_asks_for_a_model_and_keys_nothing_without_one(zips, tmp_path):
