@@ -32,15 +32,7 @@ def _onsets(words):
     return np.array([w.start if isinstance(w, TimedWord) else w["start"] for w in words])
 
 
-def in_order(found, truth) -> float:
-    """The share of the true words found in order (longest common subsequence)."""
-    a, b = [w.lower() for w in found], [w.lower() for w in truth]
-    row = [0] * (len(b) + 1)
-    for x in a:
-        prev = 0
-        for j, y in enumerate(b, start=1):
-            prev, row[j] = row[j], prev + 1 if x == y else max(row[j], row[j - 1])
-    return row[-1] / len(b)
+in_order = sphinx_align.words_in_order
 
 
 def test_the_demo_speech_is_force_aligned_within_its_reference(demo):
