@@ -367,7 +367,7 @@ def run_rig(label, obj, motions, result):
             if rate_name == "24" and label != "rigify_generated":
                 # The bpy-free rest-pose model alone (no probe): exact on constraint-free rigs.
                 base = rig.current_pose_quats(obj)
-                paths["plain"] = (retarget.retarget_ted(rest, mapping, ted, base, frame,
+                paths["plain"] = (retarget.retarget_ted(rest, mapping, ted, base, frame, 15,
                                                         scene_rate=rate), rate)
             for path, (quats, src_fps) in paths.items():
                 take = keyframes.write_take(obj, f"{label} take", quats, frame_start, num, den,
