@@ -5,6 +5,8 @@ It subclasses ValueError so callers that only know the standard library can
 still catch it; the message always names the problem and what to do.
 """
 
+import traceback
+
 
 class S2AGInputError(ValueError):
     """Input (audio, text, weights, options) that the runtime cannot use."""
@@ -15,3 +17,13 @@ def listed(items, n: int) -> str:
     items = list(items)
     return ", ".join(map(str, items[:n])) + (f" and {len(items) - n} more"
                                              if len(items) > n else "")
+
+
+def failure_message(exc: BaseException, bug: str = "{}", expected: tuple = ()) -> str:
+    """What to tell the user about a failure: bad input (S2AGInputError, or one of the
+    `expected` types) says what to fix in its own message; anything else is a bug, so its
+    traceback goes to stderr and the message is `bug` around its type and text."""
+    if isinstance(exc, (S2AGInputError, *expected)):
+        return str(exc)
+    traceback.print_exception(type(exc), exc, exc.__traceback__)
+    return bug.format(f"{type(exc).__name__}: {exc}")

@@ -34,7 +34,7 @@ from ..model_runtime import (atomic_file, batch, bundled, bvh, sphinx_align, sty
                              subtitles, take_keys, weights)
 from ..model_runtime.defaults import DEFAULTS as D
 from ..model_runtime.demo import DEMO_SPEECH, DEMO_TEXT
-from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.errors import S2AGInputError, failure_message
 from ..model_runtime.subtitles import TEXT_SUFFIXES, described_formats
 from ..model_runtime.progress_bar import ProgressBar
 from ..model_runtime.synthesis import MAX_SAMPLES
@@ -688,6 +688,12 @@ def _reader_gone() -> None:
     os.close(null)
 
 
+def _refused(exc) -> int:
+    """Bad options or inputs before anything ran: the message, exit 2."""
+    print(f"{PROG}: error: {exc}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     _standard_streams()
@@ -697,8 +703,7 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return _refused(exc)
     if args.list_styles:
         return _list_styles(args)
     if hasattr(signal, "SIGXFSZ"):   # past `ulimit -f` a write fails (EFBIG), not the process
@@ -726,8 +731,7 @@ def _list_styles(args) -> int:
         path = _weights_file(args)
         _key, bundle = weights_cache.bundle_for(path)
     except (S2AGInputError, UsageError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return _refused(exc)
     licence = bundle.provenance.get("licence", "not stated in the file")
     try:
         print(f"{path.name}: {len(bundle.speakers)} styles; licence: {licence}")
@@ -754,8 +758,7 @@ def _run(args) -> int:
         if args.blend is not None:
             _fresh_scene(args)   # a .blend without a (the) rig fails before anything runs
     except (UsageError, S2AGInputError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return _refused(exc)
     stale = batch.clean_stale(opts.out_dir)
     for name in stale.removed:
         print(f"{PROG}: removed {name}, left by a run that ended without finishing",
@@ -796,18 +799,14 @@ def _run_batch(opts: Options, done, abort) -> None:
         t = time.perf_counter()
         try:
             info = run_pair(pair, opts, bar, abort)
-        except (S2AGInputError, UsageError, batch.OutputFailed) as exc:
-            bar.done(f"FAILED: {exc}")
-            done.failed.append((pair.name, str(exc)))
+        except Exception as exc:  # bad input, a full disk, a bug or a Blender error: go on
+            reason = failure_message(exc, expected=(UsageError, batch.OutputFailed))
+            bar.done(f"FAILED: {reason}")
+            done.failed.append((pair.name, reason))
             # a file that appeared meanwhile is a clash with another writer, and a full disk
             # or a broken write is no fault of the input: neither is bad input
-            done.bad_input = not isinstance(exc, (batch.OutputAppeared, batch.OutputFailed))
-            continue
-        except Exception as exc:  # a bug or a Blender error: report it, go on
-            import traceback
-            traceback.print_exc()
-            bar.done(f"FAILED: {type(exc).__name__}: {exc}")
-            done.failed.append((pair.name, f"{type(exc).__name__}: {exc}"))
+            done.bad_input = (isinstance(exc, (S2AGInputError, UsageError))
+                              and not isinstance(exc, batch.OutputAppeared))
             continue
         rendered = (f", video rendered at {info['render_fps']:.1f} frames/s"
                     if "render_fps" in info else "")

@@ -8,16 +8,14 @@ runs the same pipeline synchronously.
 
 from __future__ import annotations
 
-import traceback
-
 import bpy
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..model_runtime import bone_map, sphinx_align
-from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.errors import S2AGInputError, failure_message
 from . import mannequin, pipeline, rig, takes, text_sources
-from .worker import Worker
+from .worker import GENERATION_FAILED, Worker
 
 TIMER_S = 0.1
 _running: dict = {}  # "worker": the Worker of the run in progress (one at a time)
@@ -67,12 +65,9 @@ class S2AG_OT_animate(bpy.types.Operator):
     def _prepare(self, context):
         try:
             return pipeline.prepare(context)
-        except S2AGInputError as exc:
-            self.report({'ERROR'}, str(exc))
-        except Exception as exc:  # a bug, or a rig we did not foresee: report, change nothing
-            traceback.print_exc()
-            self.report({'ERROR'}, f"S2AG could not read its inputs ({type(exc).__name__}: "
-                        f"{exc}); nothing was changed")
+        except Exception as exc:  # bad input, or a rig we did not foresee: report, change nothing
+            self.report({'ERROR'}, failure_message(
+                exc, "S2AG could not read its inputs ({}); nothing was changed"))
         return None
 
     def _fail(self, context, message: str) -> set:
@@ -83,12 +78,9 @@ class S2AG_OT_animate(bpy.types.Operator):
     def _finish(self, context, job, motion, solved=None) -> set:
         try:
             written = pipeline.write(context, job, motion, solved)
-        except S2AGInputError as exc:
-            return self._fail(context, str(exc))
-        except Exception as exc:  # a bug: the takes were removed again; say what happened
-            traceback.print_exc()
-            return self._fail(context, f"writing the takes failed ({type(exc).__name__}: "
-                              f"{exc}); nothing was changed")
+        except Exception as exc:  # the takes were removed again; say what happened
+            return self._fail(context, failure_message(
+                exc, "writing the takes failed ({}); nothing was changed"))
         for warning in job.warnings:
             self.report({'WARNING'}, warning)
         first, last = job.frame_start, job.frame_start + _length(written[0]) - 1
@@ -111,11 +103,8 @@ class S2AG_OT_animate(bpy.types.Operator):
 
         try:
             motion = pipeline.run(job, progress=progress)
-        except S2AGInputError as exc:
-            return self._fail(context, str(exc))
-        except Exception as exc:  # a bug, not bad input: report it like the worker does
-            traceback.print_exc()
-            return self._fail(context, f"generation failed ({type(exc).__name__}: {exc})")
+        except Exception as exc:  # reported as the worker reports it
+            return self._fail(context, failure_message(exc, GENERATION_FAILED))
         return self._finish(context, job, motion)
 
     # --- interactive: worker thread + modal timer

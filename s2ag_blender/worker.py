@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import queue
 import threading
-import traceback
 
-from ..model_runtime.errors import S2AGInputError
+from ..model_runtime.errors import failure_message
+
+GENERATION_FAILED = "generation failed ({})"   # a bug's message (its type and text)
 
 
 class Worker:
@@ -52,11 +53,8 @@ class Worker:
     def _run(self) -> None:
         try:
             result = self._task(self._progress, self._cancel.is_set)
-        except S2AGInputError as exc:
-            self._queue.put(("error", str(exc)))
-        except Exception as exc:  # a bug: say so in the UI instead of dying silently
-            traceback.print_exc()
-            self._queue.put(("error", f"generation failed ({type(exc).__name__}: {exc})"))
+        except Exception as exc:  # bad input, or a bug: say so in the UI, not die silently
+            self._queue.put(("error", failure_message(exc, GENERATION_FAILED)))
         else:
             if result is None or self._cancel.is_set():
                 self._queue.put(("cancelled",))
