@@ -164,6 +164,21 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     centre = Vector((((lo + hi) / 2) @ axes).tolist())
     extent_x, extent_y, depth = (float(v) for v in hi - lo)
 
+    cam = _camera(scene, centre, (extent_x, extent_y, depth), axes, resolution)
+    if label:
+        half_height = cam.data.ortho_scale / 2 / max(resolution[0] / resolution[1], 1.0)
+        x0 = span @ axes[0]
+        _label_takes(scene, texts, float(x0.min() + x0.max()) / 2, width, label,
+                     float((lo[1] + hi[1]) / 2) - half_height, float(lo[2]), axes)
+    _render_settings(scene, resolution, frame_range)
+    return cam
+
+
+def _camera(scene, centre: Vector, extents, axes, resolution):
+    """An orthographic camera in front of the character, looking at `centre` along its
+    facing, framing `extents` (left, up, back) with MARGIN; the scene's camera."""
+    extent_x, extent_y, depth = extents
+    left, up, back = (Vector(a.tolist()) for a in axes)
     rx, ry = resolution
     cam_data = bpy.data.cameras.new(CAMERA_NAME)
     cam_data.type = 'ORTHO'
@@ -182,12 +197,13 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     rot = Matrix((tuple(left), tuple(up), tuple(forward))).transposed()
     cam.matrix_world = Matrix.Translation(centre + forward * distance) @ rot.to_4x4()
     scene.camera = cam
-    if label:
-        half_height = cam_data.ortho_scale / 2 / max(aspect, 1.0)
-        x0 = span @ axes[0]
-        _label_takes(scene, texts, float(x0.min() + x0.max()) / 2, width, label,
-                     float((lo[1] + hi[1]) / 2) - half_height, float(lo[2]), axes)
+    return cam
 
+
+def _render_settings(scene, resolution, frame_range) -> None:
+    """Workbench, H.264 + AAC in an MP4, the preview's frame range."""
+    rx, ry = resolution
+    first, last = frame_range
     render = scene.render
     render.engine = 'BLENDER_WORKBENCH'
     render.resolution_x, render.resolution_y, render.resolution_percentage = rx, ry, 100
@@ -217,7 +233,6 @@ def stage(scene, obj, mapping, actions, frame_range, resolution=(480, 270),
     ff.audio_channels = 'MONO'
     ff.audio_mixrate = 48000
     scene.frame_start, scene.frame_end = int(first), int(last)
-    return cam
 
 
 def render_mp4(scene, path, on_frame=None) -> None:
