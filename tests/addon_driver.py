@@ -343,7 +343,11 @@ def modal_path(bpy, r):
     # The keys the synchronous path solves for the same inputs (the worker solves them too).
     job = pipeline.prepare(bpy.context)
     expected = dict(pipeline.solved_takes(job, pipeline.run(job)))
-    methods = {k: v for k, v in vars(cls).items() if isinstance(v, types.FunctionType)}
+    # The operator's own methods (plain, static and class methods) and constants such as its
+    # starting status; Blender's RNA members (bl_*, dunders) stay on the registered class.
+    methods = {k: v for k, v in vars(cls).items()
+               if not k.startswith(("__", "bl_"))
+               and isinstance(v, (types.FunctionType, staticmethod, classmethod, str))}
     state = bpy.context.window_manager.s2ag_job
     # Every status the operator sets, in order: a poll may drain several worker messages.
     set_statuses = []
