@@ -92,7 +92,10 @@ def choices_from_settings(context) -> Choices:
     # text strips are timed against the sound strip; the keys may start at the playhead
     try:
         track = text_sources.gather(scene, settings, speech.start_frame)
-    except text_sources.NoText:
+    except text_sources.NoText as exc:
+        if (reason := sphinx_align.load_error()) is not None:   # a build without pocketsphinx
+            raise S2AGInputError(f"{exc}; the speech cannot be recognised instead: "
+                                 f"{reason}") from None
         track = None   # no words given: run() recognises them in the speech
     speech_frame = speech.start_frame
     if not (settings.start_at == 'STRIP' and settings.audio_source == 'STRIP'):

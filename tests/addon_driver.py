@@ -622,11 +622,23 @@ def bad_inputs(bpy, r, obj_name, weights, work):
                                      (obj.animation_data.action if obj.animation_data
                                       else None) == assigned)}
 
-    # No text: the text strips are muted.
+    # No text: the text strips are muted, in a build without pocketsphinx (with it, Animate
+    # recognises the words instead: tests/test_addon_transcribe.py).
     for s in se.strips_all:
         if s.type == 'TEXT':
             s.mute = True
-    attempt("no_text")
+    sphinx_align = importlib.import_module(f"{MODULE}.model_runtime.sphinx_align")
+    installed = sys.modules.get("pocketsphinx")
+    sys.modules["pocketsphinx"] = None   # import pocketsphinx raises ImportError
+    sphinx_align.load_error.cache_clear()
+    try:
+        attempt("no_text")
+    finally:
+        if installed is None:
+            del sys.modules["pocketsphinx"]
+        else:
+            sys.modules["pocketsphinx"] = installed
+        sphinx_align.load_error.cache_clear()
     late = se.strips.new_effect("late", 'TEXT', 5, 10 + 24 * 9, length=24)
     late.text = "words after the speech"
     attempt("text_after_audio")

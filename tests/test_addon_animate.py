@@ -137,6 +137,9 @@ def test_bad_input_is_reported_and_changes_nothing(run, case, words):
     outcome = r["bad"][case]
     assert outcome["result"] is None, outcome
     assert words in outcome["error"], outcome["error"]
+    if case == "no_text":   # and why the words are not recognised instead
+        assert "cannot be recognised instead: pocketsphinx cannot be loaded" in \
+            outcome["error"], outcome["error"]
     assert outcome["unchanged"], outcome
 
 
@@ -161,8 +164,8 @@ def test_panel_and_mapping_list_draw_with_real_ui_calls(run):
     r, _ = run
     idle, running = r["panel"]["idle"], r["panel"]["running"]
     ops = {arg for kind, arg in idle if kind == "operator"}
-    assert ops == {"s2ag.animate", "s2ag.detect_bones", "s2ag.add_mannequin",
-                   "s2ag.load_mapping", "s2ag.save_mapping"}
+    assert ops == {"s2ag.animate", "s2ag.transcribe", "s2ag.detect_bones",
+                   "s2ag.add_mannequin", "s2ag.load_mapping", "s2ag.save_mapping"}
     props = {arg for kind, arg in idle if kind in ("prop", "prop_search")}
     assert {"sound_strip", "text_source", "target", "style", "n_samples", "seed", "variation",
             "expressiveness", "mirror", "style_sample", "model", "weights_path", "engine",
