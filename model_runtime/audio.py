@@ -415,12 +415,6 @@ def resampling_ratio(sr: int, target: int = SAMPLE_RATE) -> tuple[int, int]:
     return int(target) // common, int(sr) // common
 
 
-def resampling_filter(up: int, down: int) -> np.ndarray:
-    """The full low-pass FIR (odd length, centred, gain `up`) used to resample by up / down."""
-    half = RESAMPLE_HALF_TAPS * max(up, down)
-    return _kernel(np.arange(-half, half + 1), up, down)
-
-
 def _kernel(offsets: np.ndarray, up: int, down: int) -> np.ndarray:
     """Filter value at integer offsets, in samples of the up-sampled (sr * up) signal."""
     widest = max(up, down)

@@ -257,18 +257,6 @@ def ten_joint_bvh_text(dir_vec: np.ndarray, fps: float, lengths=TED_BONE_LENGTHS
     return "\n".join(lines) + "\n"
 
 
-def ten_joint_positions(dir_vec: np.ndarray, lengths=TED_BONE_LENGTHS) -> np.ndarray:
-    """(F, 10, 3) joint positions in the BVH file's frame and units (cm), root included,
-    as a BVH reader should find them in `ten_joint_bvh_text`'s output."""
-    d = np.asarray(dir_vec, np.float64).reshape(-1, 9, 3)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True) @ TED_TO_BVH.T
-    pos = np.zeros((len(d), 10, 3))
-    pos[:, 0] = [0.0, ROOT_HEIGHT_CM, 0.0]
-    for k, (a, b) in enumerate(BONES):
-        pos[:, b] = pos[:, a] + d[:, k] * 100.0 * float(lengths[k])
-    return pos
-
-
 def write_text(path, text: str, overwrite: bool = False) -> Path:
     """Write BVH text whole or not at all (refusing an existing file unless `overwrite`)."""
     path = Path(path)

@@ -303,12 +303,6 @@ _ALLOWED_OBJECTS.update({(m, name): st for m in _STORAGE_MODULES
 _PY2_MODULES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
 
 
-def allowed_globals() -> list:
-    """The whitelist, as 'module.name' strings (for documentation and tests)."""
-    names = [*_ALLOWED_CALLABLES, *_ALLOWED_TYPES, *_ALLOWED_OBJECTS]
-    return sorted(f"{m}.{n}" for m, n in names)
-
-
 class _RestrictedUnpickler(pickle.Unpickler):
     """Unpickler that resolves only whitelisted names, to inert stand-ins."""
 

@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The S2AG generator and discriminator in plain numpy (eval mode), for Blender's Python.
+"""The S2AG generator in plain numpy (eval mode), for Blender's Python (the parity tests hold
+a numpy discriminator too: tests/support.py).
 
 Same maths and weights as `model_torch`; no torch needed. Weights are reshaped
 once at load time (BatchNorm turned into scale/shift, weight norm resolved,
@@ -506,34 +507,3 @@ class NumpyGenerator:
         z = mu + _f(eps) * np.exp(F32(0.5) * log_var)
         speech = self.project_speech(self.encode_speech(np.asarray(in_text), in_audio))
         return self.decode(pre_seq, speech, z), z, mu, log_var
-
-
-class NumpyDiscriminator:
-    """Eval-mode AffDiscriminator or ConvDiscriminator, by config variant."""
-
-    def __init__(self, cfg: ModelConfig, tensors: dict):
-        t = {k: np.asarray(v) for k, v in tensors.items()}
-        self.cfg = cfg
-        if not cfg.has_affective_encoder:
-            self.pre = [conv1d_from(t, f"pre_conv.{i}") for i in (0, 3, 6)]
-            self.pre_bn = [BatchNorm(t, f"pre_conv.{i}") for i in (1, 4)]
-            self.aff_encoder = None
-        else:
-            self.aff_encoder = AffectiveEncoder(t)
-        self.gru = GRU(t, "gru", cfg.disc_gru_layers, cfg.disc_gru_hidden)
-        self.out = Linear(t, "out")
-        self.out2 = Linear(t, "out2")
-
-    def __call__(self, poses: np.ndarray) -> np.ndarray:  # (B, 34, 27) -> (B, 1)
-        poses = _f(poses)
-        if self.aff_encoder is None:
-            x = poses.transpose(0, 2, 1)
-            for conv, bn in zip(self.pre[:2], self.pre_bn):
-                x = bn(conv(x))  # GTC's LeakyReLU(True) has slope 1: an identity
-            feat = self.pre[2](x).transpose(0, 2, 1)
-        else:
-            feat = self.aff_encoder(poses)
-        h = self.gru(feat)
-        hid = self.cfg.disc_gru_hidden
-        logits = self.out2(self.out(h[..., :hid] + h[..., hid:])[..., 0])
-        return F32(0.5) * np.tanh(F32(0.5) * logits) + F32(0.5)

@@ -24,10 +24,7 @@ def runtime_engine_name() -> str:
         from ..model_runtime import backend
     except ImportError:
         return "unknown"
-    engine_name = getattr(backend, "engine_name", None)
-    if engine_name is None:
-        return "unknown"
-    return str(engine_name())
+    return str(backend.engine_name())
 
 
 class S2AG_AddonPreferences(bpy.types.AddonPreferences):

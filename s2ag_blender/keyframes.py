@@ -19,12 +19,10 @@ Per batch of K style samples, with keys solved by `model_runtime.take_keys` on t
   (`take_keys.solve_takes`) and written as they are; keys at another rate (`src_fps`) are
   slerped to the scene rate fps / fps_base first, N = floor((F - 1) * rate / src_fps) + 1.
 - Rotation mode is not animated data: quaternion keys do nothing on a bone left in an Euler or
-  axis-angle mode. `write_take(set_rotation_mode=True)` (the default) switches the keyed bones
-  to 'QUATERNION'; Blender converts the current value, so the pose does not jump. The bones it
-  switched are listed in the take's custom property "s2ag_rotation_mode_changed"; with False
-  nothing is changed and the bones that will not follow are in "s2ag_not_quaternion". An Action
-  created on an Euler bone by the user keeps its keys, but plays only while that bone is back
-  in its Euler mode.
+  axis-angle mode. `write_take` switches the keyed bones to 'QUATERNION'; Blender converts the
+  current value, so the pose does not jump. The bones it switched are listed in the take's
+  custom property "s2ag_rotation_mode_changed". An Action created on an Euler bone by the user
+  keeps its keys, but plays only while that bone is back in its Euler mode.
 - Version branches, by `bpy.app.version`: 5.0+ slots and channelbags; 4.4/4.5 a slot plus the
   legacy `Action.fcurves` collection, which writes into the first slot (ours; Blender's
   `fcurve_ensure_for_datablock` needs the action already assigned to the object, which would
@@ -43,7 +41,6 @@ from ..model_runtime.errors import S2AGInputError
 from .rig import check_armature
 
 ROTATION_MODE_CHANGED = "s2ag_rotation_mode_changed"
-NOT_QUATERNION = "s2ag_not_quaternion"
 
 
 def _enum_value(struct, prop: str, identifier: str) -> int:
@@ -133,7 +130,7 @@ def _write_keys(fcurve, frames: np.ndarray, values: np.ndarray, settings) -> Non
 
 def write_take(obj, action_name: str, bone_quats, frame_start: float, scene_fps_num: float,
                scene_fps_base: float = 1.0, src_fps: float | None = None, nla: bool = False,
-               set_rotation_mode: bool = True, constants=None):
+               constants=None):
     """A new Action keying bone_quats (bone -> (F, 4) at src_fps; None: at the scene rate)
     from frame_start on.
 
@@ -161,13 +158,10 @@ def write_take(obj, action_name: str, bone_quats, frame_start: float, scene_fps_
         bpy.data.actions.remove(action)   # never leave half a take behind
         raise
     action.use_fake_user = True
-    if set_rotation_mode:
-        changed = bones_not_in_quaternion_mode(obj, keys)
-        for name in changed:   # the RNA setter converts the value: the pose does not jump
-            obj.pose.bones[name].rotation_mode = "QUATERNION"
-        action[ROTATION_MODE_CHANGED] = changed
-    else:
-        action[NOT_QUATERNION] = bones_not_in_quaternion_mode(obj, keys)
+    changed = bones_not_in_quaternion_mode(obj, keys)
+    for name in changed:   # the RNA setter converts the value: the pose does not jump
+        obj.pose.bones[name].rotation_mode = "QUATERNION"
+    action[ROTATION_MODE_CHANGED] = changed
     if nla:
         push_to_nla(obj, action, frame_start)
     return action

@@ -56,12 +56,6 @@ def limb_ends(obj, mapping) -> dict[str, str]:
     return retarget.limb_ends(rest, mapping)
 
 
-def current_pose_quats(obj, bone_names=None) -> dict[str, np.ndarray]:
-    """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
-    bones = obj.pose.bones if bone_names is None else [obj.pose.bones[n] for n in bone_names]
-    return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64) for pb in bones}
-
-
 # --- the rig as Blender evaluates it (constraints, drivers, inherit options) -----------------
 
 PROBE_AXIS = tuple(np.array([1.0, 2.0, 3.0]) / np.sqrt(14.0))   # no bone's axis in particular

@@ -330,6 +330,12 @@ def retarget_object(obj, mapping, ted, frame, scene_rate=None, model_fps=15):
     return retarget.compose_on_current(current, turns)
 
 
+def current_pose_quats(obj) -> dict:
+    """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
+    return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64)
+            for pb in obj.pose.bones}
+
+
 def run_rig(label, obj, motions, result):
     names = [b.name for b in obj.data.bones]
     parents = {b.name: (b.parent.name if b.parent else None) for b in obj.data.bones}
@@ -366,7 +372,7 @@ def run_rig(label, obj, motions, result):
                      "quat15": (retarget_object(obj, mapping, ted, frame), 15)}
             if rate_name == "24" and label != "rigify_generated":
                 # The bpy-free rest-pose model alone (no probe): exact on constraint-free rigs.
-                base = rig.current_pose_quats(obj)
+                base = current_pose_quats(obj)
                 paths["plain"] = (retarget.retarget_ted(rest, mapping, ted, base, frame, 15,
                                                         scene_rate=rate), rate)
             for path, (quats, src_fps) in paths.items():
@@ -407,8 +413,8 @@ def nla_and_modes(obj, mapping, quats, result):
     pb.rotation_mode = "XYZ"
     pb.rotation_euler = (0.3, 0.2, 0.1)
     pose_before = np.array(pb.matrix_basis)
-    kept = keyframes.write_take(obj, "euler kept", quats, 1, 24, 1.0, set_rotation_mode=False)
-    result["not_quaternion_listed"] = list(kept[keyframes.NOT_QUATERNION])
+    # the keyed bones that quaternion keys would not move (write_take switches them)
+    result["not_quaternion_listed"] = keyframes.bones_not_in_quaternion_mode(obj, quats)
     result["mode_after_refusal"] = pb.rotation_mode
     take = keyframes.write_take(obj, "nla take", quats, 5, 24, 1.0, nla=True)
     result["mode_changed_listed"] = list(take[keyframes.ROTATION_MODE_CHANGED])

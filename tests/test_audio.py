@@ -17,6 +17,7 @@ import pytest
 
 from model_runtime import S2AGInputError
 from model_runtime import audio
+from support import resampling_filter
 
 RNG = np.random.default_rng(7)
 
@@ -359,7 +360,7 @@ def test_polyphase_equals_scipy_resample_poly_with_our_filter():
     for rate in (8000, 11025, 22050, 44100, 48000, 44056):
         x = RNG.uniform(-1, 1, 3001)
         up, down = audio.resampling_ratio(rate)
-        expected = resample_poly(x, up, down, window=audio.resampling_filter(up, down) / up)
+        expected = resample_poly(x, up, down, window=resampling_filter(up, down) / up)
         got = audio.to_16k(x, rate)
         assert got.shape == expected.shape
         assert np.abs(got - expected).max() < 2e-7, rate  # float32 output rounding

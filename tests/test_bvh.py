@@ -7,6 +7,7 @@ import pytest
 
 from model_runtime import bvh, skeleton
 from model_runtime.errors import S2AGInputError
+from support import ten_joint_positions
 
 
 def _motion(n=40, spread=0.35, seed=0):
@@ -23,7 +24,7 @@ def test_written_bvh_reads_back_to_the_generated_joints(tmp_path):
     assert len(parsed.frames) == len(d) and parsed.frame_time == pytest.approx(1 / 15)
     pos, rot = bvh.bvh_forward_kinematics(parsed)
     tails = bvh.bone_tails(parsed, pos, rot)
-    expected = bvh.ten_joint_positions(d)
+    expected = ten_joint_positions(d)
     for k, (a, b) in enumerate(skeleton.BONES):
         j = parsed.names.index(bvh.TEN_JOINT_NAMES[k])
         assert np.abs(pos[:, j] - expected[:, a]).max() < 1e-3      # cm, 5 decimals written

@@ -19,6 +19,7 @@ from model_runtime.config import expected_shapes, preset, tcn_aliases
 from model_runtime.errors import S2AGInputError
 from model_runtime.skeleton import TED_MEAN_DIR_VEC, TED_MEAN_POSE
 from model_runtime.weights import load_bundle, save_bundle
+from support import allowed_globals
 
 
 N_WORDS, N_SPEAKERS = 20, 5
@@ -449,7 +450,7 @@ def test_object_arrays_are_refused(tmp_path):
 
 
 def test_whitelist_is_small_and_explicit():
-    allowed = ci.allowed_globals()
+    allowed = allowed_globals()
     for needed in ("collections.OrderedDict", "torch._utils._rebuild_tensor_v2",
                    "torch.FloatStorage", "argparse.Namespace", "utils.vocab.Vocab",
                    "model.vocab.Vocab", "numpy.core.multiarray._reconstruct"):

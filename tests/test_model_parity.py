@@ -8,9 +8,10 @@ import pytest
 import torch
 
 from model_runtime.config import expected_shapes, preset, tcn_aliases
-from model_runtime.engine_numpy import NumpyDiscriminator, NumpyGenerator
+from model_runtime.engine_numpy import NumpyGenerator
 from model_runtime.model_torch import (AffDiscriminator, ConvDiscriminator, PoseGenerator,
                                        canonical_tensors, load_tensors)
+from support import NumpyDiscriminator
 
 OUT_ATOL = 1e-5
 
