@@ -15,7 +15,9 @@ model) is imported lazily: the full builds bundle its wheels, and where it canno
 - `recognise(wav16k)`: the words pocketsphinx hears, with times (progress, cancel).
 
 Every decode is fed in blocks and stops past a time limit proportional to the audio's
-length, so a transcript that does not match cannot hang a run.
+length, so a transcript that does not match cannot hang a run. The limit counts the
+decoding thread's processor time, not the clock's: on a busy machine (Blender rendering,
+other jobs) a decode gets less of the processor and takes longer, without doing more work.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ ENGINE = "pocketsphinx"
 FALLBACK = "energy"
 FRAME_RATE = 100          # pocketsphinx frames per second
 BLOCK_S = 1.0             # audio fed per call: progress and cancel granularity
-# Decoding time allowed, in seconds per second of audio, plus a constant (the model's load).
+# Decoding time allowed (the decoding thread's processor time), in seconds per second of
+# audio, plus a constant. Alignment needs about 0.03 s per second of audio, recognition 0.3 s.
 ALIGN_LIMIT_PER_S = 0.5
 RECOGNISE_LIMIT_PER_S = 2.0
 LIMIT_BASE_S = 5.0
@@ -111,16 +114,17 @@ def _pcm(wav16k) -> bytes:
 
 
 def _decode(decoder, wav16k, limit_s: float, progress=None, cancelled=None) -> bool:
-    """Feed the audio in blocks; False when the time limit ran out."""
+    """Feed the audio in blocks; False when the time limit (this thread's processor time)
+    ran out."""
     pcm = _pcm(wav16k)
     block = int(BLOCK_S * SAMPLE_RATE) * 2
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     decoder.start_utt()
     try:
         for i in range(0, len(pcm), block):
             if cancelled is not None and cancelled():
                 raise Cancelled
-            if time.perf_counter() - t0 > limit_s:
+            if time.thread_time() - t0 > limit_s:
                 return False
             decoder.process_raw(pcm[i:i + block], full_utt=False)
             if progress is not None:
@@ -304,7 +308,7 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
             decoder.add_word(name, phones, True)
             names.append(name)
     limit = limit_s if limit_s is not None else LIMIT_BASE_S + ALIGN_LIMIT_PER_S * duration
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     # The default search first; where it loses the path (a pronunciation off, speech up to
     # the last sample), wider beams with a little silence around the speech.
     for attempt, pad in enumerate((0.0, ALIGN_PAD_S)):
@@ -315,10 +319,10 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
                     decoder.add_word(name, pronunciation(decoder, word), True)
         decoder.set_align_text(" ".join(names))
         quiet = np.zeros(int(pad * SAMPLE_RATE), np.float32)
-        left = limit - (time.perf_counter() - t0)
+        left = limit - (time.thread_time() - t0)
         if not _decode(decoder, np.concatenate([quiet, wav16k, quiet]), left,
                        cancelled=cancelled):
-            raise AlignFailed(f"pocketsphinx took longer than {limit:.0f} s")
+            raise AlignFailed(f"pocketsphinx took longer than {limit:.0f} s of processor time")
         segs = _segments(decoder)
         if len(segs) == len(words):
             return [TimedWord(w, round(max(a - pad, 0.0), 3),
@@ -430,8 +434,8 @@ def recognise(wav16k, progress=None, cancelled=None) -> list[TimedWord]:
     decoder = _decoder()
     limit = LIMIT_BASE_S + RECOGNISE_LIMIT_PER_S * duration
     if not _decode(decoder, wav16k, limit, progress, cancelled):
-        raise S2AGInputError(f"recognising the speech took longer than {limit:.0f} s; give "
-                             "its transcript instead")
+        raise S2AGInputError(f"recognising the speech took longer than {limit:.0f} s of "
+                             "processor time; give its transcript instead")
     words = []
     if align.speech_segments(wav16k):   # steady noise or silence: whatever it "heard" is not
         for word, start, end in _segments(decoder, min_prob=MIN_WORD_PROB):

@@ -6,6 +6,7 @@ bad input (noise, a transcript of other words, the time limit) and pocketsphinx 
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,17 @@ def test_the_time_limit_stops_a_decode(demo):
     wav, text, _ = demo
     with pytest.raises(sphinx_align.AlignFailed, match="took longer than"):
         sphinx_align.force_align(text.split(), wav, limit_s=0.0)
+
+
+def test_the_time_limit_counts_decoding_not_waiting(demo):
+    """A busy machine makes a decode wait for the processor; only the decoding counts."""
+    wav, text, _ = demo
+
+    def waits():   # asked before each 1 s block: 8 blocks wait 1.6 s in all
+        time.sleep(0.2)
+        return False
+    words = sphinx_align.force_align(text.split(), wav, cancelled=waits, limit_s=1.0)
+    assert [w.word for w in words] == text.split()
 
 
 def test_noise_music_and_silence_recognise_nothing():
