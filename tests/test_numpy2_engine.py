@@ -13,6 +13,7 @@ import torch
 from model_runtime import backend
 from model_runtime.config import tcn_aliases
 from model_runtime.generate import ASSETS_DIR, Request, generate
+from model_runtime.subtitles import read_text_file
 from model_runtime.synthesis import Style
 from model_runtime.untrained import untrained_bundle
 from model_runtime.weights import ModelBundle, save_bundle
@@ -73,7 +74,12 @@ def test_random_inputs_and_long_speech_on_numpy2(name, tmp_path):
     got = _run_numpy2(path, inputs, tmp_path)
     assert np.abs(got["dir_vec"] - _torch_forward(bundle, inputs)).max() <= 1e-5
     engine = backend.TorchEngine(bundle.config, bundle.generator)
-    want = generate(bundle, Request(ASSETS_DIR / "speech" / "austen_0870.wav", text,
+    # Both sides get the speech's timed words (as numpy2_check.py does), so no aligner runs:
+    # the numpy 2 venv stands for the engine alone and has no pocketsphinx (Blender 5.1+ gets
+    # it from the full build's bundled wheel, tests/test_builds.py), so untimed text would be
+    # aligned by the energy aligner there and by pocketsphinx here.
+    speech = ASSETS_DIR / "speech" / "austen_0870.wav"
+    want = generate(bundle, Request(speech, read_text_file(speech.with_suffix(".words.json")),
                                     n_samples=2, style=Style(seed=4)), engine=engine)
     assert np.abs(got["long"] - want.dir_vec).max() <= 1e-5
     assert sys.modules.get("torch") is not None  # this side did use torch
