@@ -272,7 +272,7 @@ def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
     written, t["write"] = _timed(pipeline.write, ctx, job, motion)
     req = job.request
     wav = gen.load_speech(req.speech, req.sample_rate)
-    (words, how), t["align"] = _timed(gen.aligned_words, req.text, wav, req.line_timings)
+    (words, how), t["align"] = _timed(gen.aligned_words, req.text, wav)
     if how.method != "pocketsphinx":
         print(f"note: the words were aligned by the {how.method} aligner", file=sys.stderr)
     geometry = syn.WindowGeometry.of(job.bundle.config)

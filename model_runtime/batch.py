@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import S2AGInputError, listed
-from .subtitles import TEXT_FORMATS, TEXT_SUFFIXES
+from .subtitles import PAIRED_ENDINGS
 
 # What --audio takes (Blender decodes them with FFmpeg): sound files, and videos, whose sound
 # track is the speech. In a folder a sound file goes before a video of the same name (the
@@ -82,23 +82,22 @@ def _safe_name(name: str, where: str) -> str:
     return name
 
 
+def _paired_ending(p: Path) -> str | None:
+    name = p.name.lower()
+    return next((e for e in PAIRED_ENDINGS if name.endswith(e) and len(name) > len(e)), None)
+
+
 def _text_key(p: Path) -> str | None:
     """The audio name a text file goes with: 'a' for a.txt and a.words.json, 'a.wav' for
     a.wav.srt (whisper.cpp's naming); None for a file that is not a text file."""
-    if p.name.lower().endswith(".words.json"):
-        return p.name[: -len(".words.json")]
-    return p.stem if p.suffix.lower() in TEXT_SUFFIXES else None
-
-
-_KIND_RANK = {"word timings": 0, "subtitles": 1, "a transcript": 2}
+    ending = _paired_ending(p)
+    return None if ending is None else p.name[: -len(ending)]
 
 
 def _text_rank(p: Path, audio: Path) -> tuple:
-    """Word timings first (a.words.json before a.json), then subtitles, then plain text; a.srt
-    before a.wav.srt."""
-    return (not p.name.lower().endswith(".words.json"),
-            _KIND_RANK.get(TEXT_FORMATS.get(p.suffix.lower()), len(_KIND_RANK)),
-            _text_key(p) != audio.stem, p.name)
+    """The formats' pairing order (subtitles.FORMATS: word timings, a.words.json before
+    a.json, then subtitles, then plain text); a.srt before a.wav.srt."""
+    return (*PAIRED_ENDINGS[_paired_ending(p)], _text_key(p) != audio.stem, p.name)
 
 
 def pairs_from_folder(folder, notes: list | None = None) -> list[Pair]:

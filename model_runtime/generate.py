@@ -16,8 +16,9 @@ from . import audio, backend, bundled, sphinx_align, synthesis
 from .defaults import DEFAULTS
 from .timing import SAMPLE_RATE
 from .errors import S2AGInputError
+from .subtitles import TextTrack
 from .synthesis import Motion, Style
-from .text import Vocab, as_timed_word, tokenize
+from .text import Vocab, tokenize
 from .weights import ModelBundle
 
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
@@ -39,12 +40,12 @@ class Request:
     """What to animate and how."""
 
     speech: str | Path | np.ndarray        # a WAV path, or mono samples at `sample_rate`
-    text: str | list | None = None         # plain text (aligned automatically) or timed words
+    text: TextTrack | str | list | None = None   # a parsed track, plain text (aligned
+                                                 # automatically) or timed words
     sample_rate: int = SAMPLE_RATE               # only for samples given as an array
     n_samples: int = DEFAULTS.n_samples    # style samples (K takes from one pass)
     style: Style | None = None
     seed_pose: np.ndarray | None = None    # (27,) or (4, 27) unit directions, TED frame
-    line_timings: list | None = None       # [(start_s, end_s, text)] from subtitles
 
 
 def load_speech(speech, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
@@ -55,27 +56,29 @@ def load_speech(speech, sample_rate: int = SAMPLE_RATE) -> np.ndarray:
     return audio.to_16k(signal, sample_rate)
 
 
-def timed_words(text, wav16k: np.ndarray, line_timings=None) -> list:
+def timed_words(text, wav16k: np.ndarray) -> list:
     """Timed words as given, or plain text / subtitle lines aligned over the speech."""
-    return aligned_words(text, wav16k, line_timings)[0]
+    return aligned_words(text, wav16k)[0]
 
 
-def aligned_words(text, wav16k: np.ndarray, line_timings=None,
+def aligned_words(text, wav16k: np.ndarray,
                   cancelled=None) -> tuple[list, sphinx_align.Alignment]:
-    """(timed words, how they were timed): words as given, or plain text / subtitle lines
-    force-aligned by pocketsphinx (the energy aligner where it cannot load or match)."""
-    if line_timings:
-        return sphinx_align.align_transcript(text, wav16k, line_timings, cancelled=cancelled)
-    if text is None or (isinstance(text, str) and not tokenize(text)):
+    """(timed words, how they were timed) for what `Request.text` takes: words as given, or
+    plain text / subtitle lines force-aligned by pocketsphinx (the energy aligner where it
+    cannot load or match)."""
+    track = TextTrack.of(text)
+    if track is not None and track.lines:
+        return sphinx_align.align_transcript(None, wav16k, list(track.lines),
+                                             cancelled=cancelled)
+    if track is not None and track.words is not None:
+        return _given_words(track.words, wav16k), sphinx_align.Alignment("given")
+    if track is None or not tokenize(track.text or ""):
         raise S2AGInputError("there is no text: give the transcript of the speech (plain text "
                              "is aligned automatically)")
-    if isinstance(text, str):
-        return sphinx_align.align_transcript(text, wav16k, cancelled=cancelled)
-    return _given_words(text, wav16k), sphinx_align.Alignment("given")
+    return sphinx_align.align_transcript(track.text, wav16k, cancelled=cancelled)
 
 
-def _given_words(text, wav16k: np.ndarray) -> list:
-    words = [as_timed_word(w) for w in text]
+def _given_words(words, wav16k: np.ndarray) -> list:
     duration = len(wav16k) / SAMPLE_RATE
     if words and min(w.start for w in words) >= duration:
         raise S2AGInputError(f"the text's timings start at {words[0].start:.2f} s, after the "
@@ -100,7 +103,7 @@ def generate(bundle: ModelBundle, request: Request, engine=None, progress=None,
              cancelled=None) -> Motion | None:
     """Run the whole chain. Pass an engine from `backend.load_engine` to reuse it across calls."""
     wav16k = load_speech(request.speech, request.sample_rate)
-    words = timed_words(request.text, wav16k, request.line_timings)
+    words = timed_words(request.text, wav16k)
     engine = engine or backend.load_engine(bundle.config, bundle.generator)
     return synthesis.synthesize(engine, wav16k, words, Vocab.from_list(bundle.vocab),
                                 bundle.mean_dir_vec, request.n_samples, request.style,

@@ -1,11 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Text tracks in the formats people have: SRT/WebVTT subtitles, word-timing JSON, plain text.
 
-Each source becomes one `TextTrack`, the three shapes `generate.Request` accepts:
+Each source becomes one `TextTrack` in one of three shapes, which `generate.Request(text=track)`
+takes as it is:
 
-    words  timed words (a Whisper-style JSON)        -> Request(text=words)
-    lines  [(start_s, end_s, text)] (subtitles)      -> Request(text=None, line_timings=lines)
-    text   an untimed transcript (.txt)              -> Request(text=text), aligned automatically
+    words  timed words (a Whisper-style JSON)
+    lines  [(start_s, end_s, text)] (subtitles): aligned line by line
+    text   an untimed transcript (.txt): aligned automatically
 
 `check_against_audio` then refuses a track that cannot belong to the speech (no words, timings
 past its end, far more words than the speech can hold). No bpy here: the add-on gathers the
@@ -23,7 +24,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .errors import S2AGInputError
-from .text import TimedWord, read_transcript, tokenize
+from .text import TimedWord, as_timed_word, read_transcript, tokenize
 
 # Faster than any real speech (auctioneers reach about 6 words a second): such a text cannot
 # be the transcript of the audio.
@@ -51,13 +52,15 @@ class TextTrack:
     source: str = "the text"
     notes: tuple = ()                # what the user should know about how it was read
 
-    def request_fields(self) -> dict:
-        """The `text` and `line_timings` arguments of `generate.Request`."""
-        if self.words is not None:
-            return {"text": list(self.words), "line_timings": None}
-        if self.lines is not None:
-            return {"text": None, "line_timings": list(self.lines)}
-        return {"text": self.text, "line_timings": None}
+    @classmethod
+    def of(cls, text, source: str = "the text") -> TextTrack | None:
+        """A track as it is; plain text (untimed) or timed words ((word, start_s, end_s),
+        dicts or TimedWords) as one; None stays None."""
+        if text is None or isinstance(text, TextTrack):
+            return text
+        if isinstance(text, str):
+            return cls(text=text, source=source)
+        return cls(words=tuple(as_timed_word(w) for w in text), source=source)
 
     @property
     def word_count(self) -> int:
@@ -357,34 +360,45 @@ def _lines(parse):
 @dataclass(frozen=True)
 class TextFormat:
     """One kind of text file: its suffixes, whether some content holds it (`detect`, for files
-    whose suffix does not say), and its parser (content, source name) -> TextTrack."""
+    whose suffix does not say, or that share it), and its parser (content, source name) ->
+    TextTrack. `pairing`: in a folder, of several text files named after one audio file the
+    one of the lowest is read (None: never paired); `endings` (a.words.json, the words the
+    command line saves) go before the plain suffixes of the same rank."""
 
     name: str
     kind: str            # what it holds, for messages: "subtitles", "a transcript", ...
     suffixes: tuple
     detect: Callable[[str], bool]
     parse: Callable[[str, str], TextTrack]
+    pairing: int | None = None
+    endings: tuple = ()
 
 
 _JSON_START = re.compile(r"^[\[{]\s*(?:[\"{\[\]}\d-]|$)")
 _RTF = TextFormat("RTF", "", (), lambda c: c.startswith("{\\rtf"), _refuse_rtf)
-_PLAIN = TextFormat("plain text", "a transcript", (".txt",), lambda c: True, _plain_text)
+_PLAIN = TextFormat("plain text", "a transcript", (".txt",), lambda c: True, _plain_text,
+                    pairing=2)
 # Detection order: the first whose `detect` says yes reads a file its suffix does not name.
 FORMATS = (
     _RTF,
     TextFormat("subtitles", "subtitles", (".srt", ".vtt"), looks_like_subtitles,
-               _lines(parse_subtitles)),
-    TextFormat("YouTube subtitles", "subtitles", (".sbv",), looks_like_sbv, _lines(parse_sbv)),
+               _lines(parse_subtitles), pairing=1),
+    TextFormat("YouTube subtitles", "subtitles", (".sbv",), looks_like_sbv, _lines(parse_sbv),
+               pairing=1),
     TextFormat("ASS subtitles", "subtitles", (".ass", ".ssa"), looks_like_ass,
-               _lines(parse_ass)),
+               _lines(parse_ass), pairing=1),
     TextFormat("word timings", "word timings", (".json",), lambda c: bool(_JSON_START.match(c)),
-               parse_word_json),
+               parse_word_json, pairing=0, endings=(".words.json",)),
     _PLAIN,
 )
 # The text files read, in one place: suffix -> what it holds. The folder pairing and every
 # message and help text that lists them come from here.
 TEXT_FORMATS = {suffix: f.kind for f in FORMATS for suffix in f.suffixes}
 TEXT_SUFFIXES = tuple(TEXT_FORMATS)
+# Name ending -> its rank beside an audio file (lowest read), longest ending first.
+PAIRED_ENDINGS = dict(sorted(
+    {ending: (f.pairing, ending not in f.endings) for f in FORMATS if f.pairing is not None
+     for ending in (*f.endings, *f.suffixes)}.items(), key=lambda e: -len(e[0])))
 
 
 def described_formats() -> str:
@@ -403,7 +417,8 @@ def parse_text_source(content: str, name: str = "") -> TextTrack:
     source = f"'{name}'" if name else "the text"
     suffix = Path(name).suffix.lower()
     head = content.lstrip("\ufeff \t\r\n")
-    named = next((f for f in FORMATS if suffix in f.suffixes), None)
+    sharing = [f for f in FORMATS if suffix in f.suffixes]   # dialects may share a suffix
+    named = next((f for f in sharing if f.detect(head)), sharing[0] if sharing else None)
     if named not in (None, _PLAIN) and not _RTF.detect(head):
         return named.parse(content, source)
     found = next(f for f in FORMATS if f.detect(head))

@@ -194,8 +194,8 @@ def prepare(context, saving: bool = False, choices: Choices | None = None) -> Jo
         warnings = [*warnings, note]
     style = Style(speaker=tuple(speakers) if c.styles else speakers[0], variation=c.variation,
                   seed=c.seed)
-    request = Request(speech=speech.samples, sample_rate=SAMPLE_RATE, n_samples=k, style=style,
-                      seed_pose=seed, **track.request_fields())
+    request = Request(speech=speech.samples, text=track, sample_rate=SAMPLE_RATE, n_samples=k,
+                      style=style, seed_pose=seed)
     take_styles = tuple(speakers) * (k // len(speakers))
     labels = [bundle.speakers[s] for s in take_styles]
     style_name = ", ".join(labels) if c.styles else labels[0]
@@ -218,14 +218,13 @@ def run(job: Job, progress=None, cancelled=None) -> Motion | None:
         if job.recognise:
             job.recognised = recognise(job, progress, cancelled)
             req = dataclasses.replace(req, text=job.recognised)
-        words, job.alignment = aligned_words(req.text, req.speech, req.line_timings,
-                                             cancelled=cancelled)
+        words, job.alignment = aligned_words(req.text, req.speech, cancelled=cancelled)
     except sphinx_align.Cancelled:
         return None
     job.warnings.extend(job.alignment.notes)
     engine = weights_cache.engine_for(job.bundle_key, job.bundle, job.engine_choice)
-    return generate(job.bundle, dataclasses.replace(req, text=words, line_timings=None),
-                    engine=engine, progress=progress, cancelled=cancelled)
+    return generate(job.bundle, dataclasses.replace(req, text=words), engine=engine,
+                    progress=progress, cancelled=cancelled)
 
 
 @dataclass

@@ -258,9 +258,9 @@ def srt_mirror_run(bpy, pipeline, skeleton, r, obj_name, wav, work):
     # Keys from the playhead, text from the text strips: the strips are still timed against
     # the sound strip, not the playhead.
     settings.text_source = 'STRIPS'
-    at_playhead = pipeline.prepare(bpy.context).request.line_timings
+    at_playhead = pipeline.prepare(bpy.context).request.text.lines
     settings.start_at = 'STRIP'
-    at_strip = pipeline.prepare(bpy.context).request.line_timings
+    at_strip = pipeline.prepare(bpy.context).request.text.lines
     r["strip_text_follows_the_sound"] = [bool(at_strip), at_playhead == at_strip]
     settings.mirror, settings.expressiveness, settings.n_samples = False, 1.0, 8
     settings.start_at, settings.text_source = 'STRIP', 'STRIPS'

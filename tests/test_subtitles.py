@@ -42,7 +42,7 @@ def test_srt_cues_become_timed_lines_without_tags():
     assert track.lines == ((0.2, 2.21, "and mister John Dashwood had then"),
                            (2.25, 4.0, "leisure to consider"))
     assert track.words is None and track.text is None
-    assert track.request_fields() == {"text": None, "line_timings": list(track.lines)}
+    assert subtitles.TextTrack.of(track) is track   # what generate.Request takes as it is
     assert track.word_count == 9
 
 
@@ -78,7 +78,7 @@ def test_whisper_segments_and_flat_word_lists():
         ("42", 1.6, 1.6)]  # an untimed word takes the previous word's end
     flat = subtitles.parse_text_source(json.dumps({"words": [
         {"word": "a", "start": 0.0, "end": 0.2}]}), "w.json")
-    assert flat.request_fields()["text"][0].word == "a"
+    assert flat.words[0].word == "a"
 
 
 def test_segments_without_word_timings_become_lines():
@@ -184,7 +184,7 @@ def test_one_list_of_text_formats_serves_dispatch_pairing_and_messages():
     from model_runtime import batch
     described = subtitles.described_formats()
     assert all(s in described for s in subtitles.TEXT_FORMATS)
-    assert batch.TEXT_SUFFIXES is subtitles.TEXT_SUFFIXES
+    assert batch.PAIRED_ENDINGS is subtitles.PAIRED_ENDINGS
     samples = {".txt": "hello there", ".srt": "1\n00:00:00,000 --> 00:00:01,000\nhello there\n",
                ".vtt": "WEBVTT\n\n00:00.000 --> 00:01.000\nhello there\n",
                ".sbv": "0:00:00.000,0:00:01.000\nhello there\n",
@@ -310,3 +310,28 @@ def test_file_text_past_the_end_does_not_speak_of_strips():
     strips = subtitles.lines_track([(0.0, 1.0, "a"), (3.0, 4.0, "b")])
     with pytest.raises(S2AGInputError, match="text strips count from the sound strip"):
         subtitles.check_against_audio(strips, 2.0)
+
+
+def test_a_second_json_dialect_shares_the_suffix_by_its_detector(monkeypatch):
+    # an editor's transcript export: {"transcript": [{"t": seconds, "w": word}]}
+    def parse(content, source):
+        rows = json.loads(content)["transcript"]
+        return subtitles.TextTrack(words=tuple(
+            subtitles.TimedWord(r["w"], r["t"], r["t"] + 0.2) for r in rows), source=source)
+
+    editor = subtitles.TextFormat("editor transcript", "word timings", (".json",),
+                                  lambda c: '"transcript"' in c[:200], parse, pairing=0)
+    monkeypatch.setattr(subtitles, "FORMATS", (editor, *subtitles.FORMATS))
+    track = subtitles.parse_text_source('{"transcript": [{"t": 0.5, "w": "hi"}]}', "e.json")
+    assert [(w.word, w.start) for w in track.words] == [("hi", 0.5)]
+    whisper = subtitles.parse_text_source('{"words": [{"word": "a", "start": 0, "end": 1}]}',
+                                          "w.json")
+    assert whisper.words[0].word == "a"
+
+
+def test_the_folder_pairing_order_is_the_formats():
+    ranks = subtitles.PAIRED_ENDINGS
+    assert list(ranks)[0] == ".words.json"   # longest ending first, so a.words.json pairs a
+    order = sorted(ranks, key=ranks.get)
+    assert order[:2] == [".words.json", ".json"] and order[-1] == ".txt"
+    assert set(ranks) == {".words.json", *subtitles.TEXT_SUFFIXES}
