@@ -269,7 +269,7 @@ def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
     _, t["audio"] = _timed(pipeline.audio_source.gather, ctx.scene, ctx.scene.s2ag)
     job, t["prepare"] = _timed(pipeline.prepare, ctx)
     motion, t["run"] = _timed(pipeline.run, job)
-    written, t["write"] = _timed(pipeline.write, ctx, job, motion)
+    written, t["write"] = _timed(pipeline.write, job, motion)
     req = job.request
     wav = gen.load_speech(req.speech, req.sample_rate)
     (words, how), t["align"] = _timed(gen.aligned_words, req.text, wav)

@@ -581,7 +581,7 @@ def run_pair(pair, opts: Options, bar: ProgressBar,
     motion = pipeline.run(job, progress=lambda d, t: bar.update("generating",
                                                                 lo + (0.6 - lo) * d / t))
     bar.update("keying", 0.6)
-    written = pipeline.write(bpy.context, job, motion)
+    written = pipeline.write(job, motion)
     rate = audio_source.scene_fps(scene)
     first = job.frame_start
     duration = len(job.request.speech) / job.request.sample_rate

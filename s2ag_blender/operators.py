@@ -77,10 +77,11 @@ class S2AG_OT_animate(bpy.types.Operator):
 
     def _finish(self, context, job, motion, solved=None) -> set:
         try:
-            written = pipeline.write(context, job, motion, solved)
+            written = pipeline.write(job, motion, solved)
         except Exception as exc:  # the takes were removed again; say what happened
             return self._fail(context, failure_message(
                 exc, "writing the takes failed ({}); nothing was changed"))
+        _record_in_panel(context.scene.s2ag, job, written)
         for warning in job.warnings:
             self.report({'WARNING'}, warning)
         first, last = job.frame_start, job.frame_start + _length(written[0]) - 1
@@ -162,6 +163,15 @@ class S2AG_OT_animate(bpy.types.Operator):
         _running.pop("worker", None)
         _set_state(context, False, 0.0, status)
         _redraw(context)
+
+
+def _record_in_panel(settings, job, written: list) -> None:
+    """What the panel shows of a run that wrote its takes: the batch the Style Sample slider
+    switches among, the take playing, and the mapping detected when none was given."""
+    takes.record_batch(settings, bpy.data.objects[job.obj_name], written)
+    if job.detected_mapping:
+        rig.fill_settings(settings, job.detected_mapping)
+    settings.style_sample = job.chosen_sample  # its update assigns the take (already playing)
 
 
 def _words_line(context, job) -> str:

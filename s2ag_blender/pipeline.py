@@ -7,7 +7,9 @@ paths share it.
     run(job, ...)           any thread, no bpy: speech + text -> Motion
     solved_takes(job, m)    any thread, no bpy: Motion -> each take's keys (take_keys;
                             run_and_solve: both)
-    write(context, job, m)  main thread: K takes as actions; on failure the file is restored
+    write(job, m)           main thread: K takes as actions, the chosen one assigned; on
+                            failure the file is restored. The panel's record of the batch
+                            is the operator's; the command line keeps none
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ..model_runtime import sphinx_align
 from ..model_runtime.generate import Request, aligned_words, generate, quiet_speech_warning
 from ..model_runtime.synthesis import Motion, Style
 from ..model_runtime.timing import SAMPLE_RATE
-from . import audio_source, keyframes, rig, takes, text_sources, weights_cache
+from . import audio_source, keyframes, rig, text_sources, weights_cache
 
 
 @dataclass
@@ -50,7 +52,7 @@ class Job:
     style_name: str = ""
     take_styles: tuple = ()        # each take's style, an index into bundle.speakers
     warnings: list = field(default_factory=list)
-    detected_mapping: dict | None = None   # stored in the panel when the run succeeds
+    detected_mapping: dict | None = None   # the operator puts it in the panel on success
     alignment: object = None       # sphinx_align.Alignment once run() has timed the words
     recognise: bool = False        # no text was given: run() recognises the speech
     recognised: list = field(default_factory=list)   # the words it recognised
@@ -253,7 +255,7 @@ def recognise(job, progress=None, cancelled=None) -> list:
 class _Snapshot:
     """What writing takes may change, to put back when it fails half-way."""
 
-    def __init__(self, obj, settings):
+    def __init__(self, obj):
         self.actions = set(bpy.data.actions)
         self.fake_users = {a.name: a.use_fake_user for a in bpy.data.actions}
         ad = obj.animation_data
@@ -262,10 +264,8 @@ class _Snapshot:
         self.slot = getattr(ad, "action_slot", None) if ad else None
         self.tracks = set(t.name for t in ad.nla_tracks) if ad else set()
         self.modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
-        self.batch = (takes.batch_actions(settings), settings.takes_object)
-        self.bone_map = [(row.slot, row.bone) for row in settings.bone_map]
 
-    def restore(self, obj, settings) -> None:
+    def restore(self, obj) -> None:
         for action in [a for a in bpy.data.actions if a not in self.actions]:
             bpy.data.actions.remove(action)
         for action in bpy.data.actions:
@@ -282,11 +282,6 @@ class _Snapshot:
                     ad.action_slot = self.slot
         for pb in obj.pose.bones:
             pb.rotation_mode = self.modes.get(pb.name, pb.rotation_mode)
-        takes.record_batch(settings, self.batch[1], self.batch[0])
-        settings.bone_map.clear()
-        for slot, bone in self.bone_map:
-            row = settings.bone_map.add()
-            row.slot, row.bone = slot, bone
 
 
 def solved_takes(job: Job, motion: Motion):
@@ -307,30 +302,26 @@ def run_and_solve(job: Job, progress=None, cancelled=None):
     return motion, list(solved_takes(job, motion))
 
 
-def write(context, job: Job, motion: Motion, solved=None) -> list:
+def write(job: Job, motion: Motion, solved=None) -> list:
     """Write all K takes, assign the chosen one; all or nothing. `solved`: the takes from
-    `run_and_solve`; without it they are solved here, a group at a time."""
+    `run_and_solve`; without it they are solved here, a group at a time. No panel setting
+    changes (the operator records the batch in the panel)."""
     obj = bpy.data.objects.get(job.obj_name)
     if obj is None or obj.type != 'ARMATURE':
         raise S2AGInputError(f"the armature '{job.obj_name}' was removed or renamed while the "
                              "motion was generated; run Animate again")
     # Rigify limbs default to IK: key their switches to FK so the keyed FK controls move.
     switches = keyframes.rigify_fk_switches(obj, job.mapping.values())
-    settings = context.scene.s2ag
-    snapshot = _Snapshot(obj, settings)
+    snapshot = _Snapshot(obj)
     written = []
     rate = job.fps[0] / job.fps[1]
     try:
         for name, take in (solved_takes(job, motion) if solved is None else solved):
             written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
                                                 src_fps=rate, nla=job.nla, constants=switches))
-        takes.record_batch(settings, obj, written)
-        if job.detected_mapping:
-            rig.fill_settings(settings, job.detected_mapping)
-        settings.style_sample = job.chosen_sample  # its update assigns the take
-        takes.show_sample(settings, job.chosen_sample)
+        keyframes.assign_take(obj, written[job.chosen_sample])
     except BaseException:
-        snapshot.restore(obj, settings)
+        snapshot.restore(obj)
         raise
     switched = sorted({n for a in written for n in a.get(keyframes.ROTATION_MODE_CHANGED, ())})
     if switched:

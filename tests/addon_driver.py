@@ -526,6 +526,16 @@ def failed_write_restores(bpy, pipeline, r, obj_name):
     _call(bpy.ops.s2ag.animate)
     r["nla_tracks_added"] = [t.name for t in obj.animation_data.nla_tracks
                              if t.name not in tracks]
+    # pipeline.write keys and assigns the takes, and leaves the panel to the operator: the
+    # command line keeps no panel state.
+    def panel():
+        return ([t.action.name for t in settings.takes], settings.takes_object,
+                settings.style_sample, [(row.slot, row.bone) for row in settings.bone_map])
+    shown = panel()
+    job = pipeline.prepare(bpy.context)
+    written = pipeline.write(job, pipeline.run(job))
+    r["write_leaves_the_panel"] = [panel() == shown,
+                                   obj.animation_data.action == written[job.chosen_sample]]
     settings.n_samples, settings.push_to_nla = 8, False
 
 

@@ -217,6 +217,11 @@ def test_a_failure_while_writing_takes_puts_everything_back(run):
     assert len(r["nla_tracks_added"]) == 4  # Push to NLA: one track per take
 
 
+def test_writing_takes_leaves_the_panel_to_the_operator(run):
+    r, _ = run
+    assert r["write_leaves_the_panel"] == [True, True]   # unchanged; the chosen take plays
+
+
 def test_a_take_eases_from_and_back_to_the_pose_at_the_start_frame(run):
     r, _ = run
     assert r["seed_pose"] is None          # the model starts in its own talking pose
