@@ -52,7 +52,9 @@ def test_the_add_on_animates_a_rig_from_speech(version, zip_path, tmp_path):
     assert r["detect"] == ["FINISHED"] and r["mapped"]
     assert r["animate"] == ["FINISHED"], r["animate_error"]
     assert len(r["takes"]) == 3 and r["takes"][0].endswith("take 0")
-    assert r["frame_range"] == [10.0, 179.0]      # from the strip's frame, as long as the speech
+    # From the strip's frame to the first frame at or past the speech's last model frame
+    # (take_keys.key_count: 7.1 s are 107 frames at 15 fps, the last at 169.6 frames at 24 fps).
+    assert r["frame_range"] == [10.0, 180.0]
     assert r["keyed_bones"] == SLOTS
     assert r["channels"] == [["rotation_quaternion", i] for i in range(4)]
     assert r["assigned"] == r["takes"][0] and r["assigned_after_slider"] == r["takes"][2]
