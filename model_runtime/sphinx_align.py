@@ -4,12 +4,12 @@ speech that has none.
 
 pocketsphinx (BSD-2-Clause, with its US English acoustic model, dictionary and language
 model) is imported lazily: the full builds bundle its wheels, and where it cannot load
-(the platform build, an unlisted platform) `timed_words` falls back to the energy aligner
+(the platform build, an unlisted platform) `align_transcript` falls back to the energy aligner
 (`align.align_words`) and says so in its `Alignment`.
 
 - `force_align(words, wav16k)`: the words' onsets and offsets; words the dictionary lacks
   (names, numbers) get pronunciations (numbers spelled out, other words by spelling rules).
-- `timed_words(text, wav16k, line_timings)`: what `generate` and the add-on use: an untimed
+- `align_transcript(text, wav16k, line_timings)`: what `generate` and the add-on use: an untimed
   transcript force-aligned as a whole, subtitle lines each inside their cue, the energy
   aligner wherever pocketsphinx is missing or cannot match the words to the audio.
 - `recognise(wav16k)`: the words pocketsphinx hears, with times (progress, cancel).

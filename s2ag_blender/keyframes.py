@@ -9,15 +9,12 @@ Per batch of K style samples, with keys solved by `model_runtime.take_keys` on t
         take = write_take(obj, name_k, keys_k, start, fps, fps_base, constants=switches)
     assign_take(obj, chosen_take)                            # or nla=True / push_to_nla
 
-- A take is always a NEW Action (`bpy.data.actions.new` makes the name unique: "Take" becomes
-  "Take.001" when taken; the returned Action carries the real name). Existing actions and their
-  keys are never touched. Takes get a fake user so that the K style samples not assigned to the
-  rig survive saving; delete the ones you do not want.
-- Channels: `pose.bones["<bone>"].rotation_quaternion`, indices 0-3 (w, x, y, z), grouped by
-  bone name, BEZIER keys with AUTO_CLAMPED handles, one key per scene frame.
+- A take is always a new Action (its name may gain .001); existing actions and their keys are
+  never touched. Takes get a fake user so that the K style samples not assigned to the rig
+  survive saving; delete the ones you do not want.
 - Time: key k sits at frame_start + k. The add-on's keys are solved at the scene's rate
   (`take_keys.solve_takes`) and written as they are; keys at another rate (`src_fps`) are
-  slerped to the scene rate fps / fps_base first, N = floor((F - 1) * rate / src_fps) + 1.
+  slerped to the scene rate first.
 - Rotation mode is not animated data: quaternion keys do nothing on a bone left in an Euler or
   axis-angle mode. `write_take` switches the keyed bones to 'QUATERNION'; Blender converts the
   current value, so the pose does not jump. The bones it switched are listed in the take's
