@@ -373,6 +373,8 @@ def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, c
         if name.startswith("rules"):
             expected -= {"join_jerk_ratio"}
         assert set(fig["targets_met"]) == expected, name
-    # the rules rest in the pause by construction
-    assert results["rules (shared speech)"]["pause_over_speaking"] < 0.6
+    # by construction the rules settle in a long silence and keep gesturing through a pause
+    rules = results["rules (shared speech)"]
+    assert rules["long_silence_over_speaking"] < 0.3
+    assert rules["pause_over_speaking"] > 2 * rules["long_silence_over_speaking"]
     assert (out / "gesture_figures.md").read_text().startswith("| figure |")
