@@ -68,17 +68,34 @@ def test_a_short_clip_is_recognised(data_dir):
     assert all(b.start >= a.start for a, b in zip(words, words[1:]))
 
 
-def test_words_the_dictionary_lacks_still_get_times():
-    tts = pytest.importorskip("model_runtime.training.corpus.tts")
+def _first_synthesis_in_a_process(text, tmp_path):
+    """espeak-ng speech as a fresh library renders it: libespeak-ng keeps state between
+    utterances, so in a process that spoke before the same text comes out a few samples
+    different, and on this sentence that is enough for the forced alignment to lose its
+    path and fall back to the energy aligner (a known fragility, in the README)."""
+    out = tmp_path / "speech.npz"
+    code = ("import sys, numpy as np; from model_runtime.training.corpus import tts; "
+            "u = tts.synthesize(sys.argv[1], tts.Voice('en-us', 'm3')); "
+            "np.savez(sys.argv[2], wav=u.wav16k, words=[w.word for w in u.words], "
+            "start=[w.start for w in u.words], end=[w.end for w in u.words])")
+    proc = subprocess.run([sys.executable, "-c", code, text, str(out)], cwd=REPO,
+                          capture_output=True, text=True)
+    if proc.returncode != 0 and "espeak" in proc.stderr.lower():   # no espeak-ng here
+        pytest.skip(f"espeak-ng: {proc.stderr[-300:]}")
+    assert proc.returncode == 0, proc.stderr
+    d = np.load(out)
+    return d["wav"], [TimedWord(str(w), float(a), float(b))
+                      for w, a, b in zip(d["words"], d["start"], d["end"])]
+
+
+def test_words_the_dictionary_lacks_still_get_times(tmp_path):
+    pytest.importorskip("model_runtime.training.corpus.tts")
     text = "Zorblax Quenby paid 42 dollars for the 3rd Vexalith in Ptarmigan Street"
-    try:
-        utt = tts.synthesize(text, tts.Voice("en-us", "m3"))
-    except Exception as exc:   # no espeak-ng here
-        pytest.skip(f"espeak-ng: {exc}")
-    words, how = aligned_words(text, utt.wav16k)
+    wav, truth = _first_synthesis_in_a_process(text, tmp_path)
+    words, how = aligned_words(text, wav)
     assert how.method == "pocketsphinx", how.notes
-    assert [w.word for w in words] == [w.word for w in utt.words]
-    err = np.abs(_onsets(words) - _onsets(utt.words))
+    assert [w.word for w in words] == [w.word for w in truth]
+    err = np.abs(_onsets(words) - _onsets(truth))
     assert np.median(err) <= 0.05 and np.mean(err <= 0.1) >= 0.8, err
 
 
