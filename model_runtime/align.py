@@ -197,7 +197,8 @@ def _clip_segments(segments, start: float, end: float):
     return [(s, e) for s, e in inside if e - s >= MIN_SEGMENT_S]
 
 
-def _as_tokens(transcript_or_tokens) -> list[str]:
+def as_tokens(transcript_or_tokens) -> list[str]:
+    """A transcript (a string, or lines / tokens) as its tokens; None is no tokens."""
     if transcript_or_tokens is None:
         return []
     if isinstance(transcript_or_tokens, str):
@@ -244,14 +245,14 @@ def align_words(transcript_or_tokens, wav16k, sr: int = SAMPLE_RATE, line_timing
         if not placed:
             raise S2AGInputError("the subtitle lines hold no words; nothing to align")
         if transcript_or_tokens is not None:
-            expected = _as_tokens(transcript_or_tokens)
+            expected = as_tokens(transcript_or_tokens)
             if expected != [w.word for w in placed]:
                 raise S2AGInputError(
                     "the transcript and the subtitle lines hold different words; "
                     "pass only the lines (transcript None)"
                 )
         return placed
-    words = _as_tokens(transcript_or_tokens)
+    words = as_tokens(transcript_or_tokens)
     if not words:
         raise S2AGInputError("the transcript has no words to align; write the spoken text in it")
     if not segments:

@@ -331,17 +331,6 @@ def force_align(words: list[str], wav16k, *, decoder=None, cancelled=None,
     raise AlignFailed("pocketsphinx could not match the words to the audio")
 
 
-def _as_words(text) -> list[str]:
-    if text is None:
-        return []
-    if isinstance(text, str):
-        return tokenize(text)
-    out = []
-    for item in text:
-        out.extend(tokenize(str(item)))
-    return out
-
-
 def _line_timings(line_timings) -> list[tuple[float, float, str]]:
     out = []
     for entry in line_timings:
@@ -393,7 +382,7 @@ def align_transcript(text, wav16k, line_timings=None, *, cancelled=None,
         reason = load_error()
     if line_timings is not None:
         lines = _line_timings(line_timings)
-        if text is not None and _as_words(text) != [w for _, _, s in lines for w in
+        if text is not None and align.as_tokens(text) != [w for _, _, s in lines for w in
                                                      tokenize(s)]:
             raise S2AGInputError("the transcript and the subtitle lines hold different "
                                  "words; pass only the lines (transcript None)")
@@ -407,7 +396,7 @@ def align_transcript(text, wav16k, line_timings=None, *, cancelled=None,
             return placed, report
         return (align.align_words(None, wav16k, line_timings=lines),
                 Alignment(FALLBACK, [f"{reason}: the energy aligner placed the words"]))
-    words = _as_words(text)
+    words = align.as_tokens(text)
     if not words:
         raise S2AGInputError("the transcript has no words to align; write the spoken text in it")
     if reason is None:

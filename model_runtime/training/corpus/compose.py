@@ -110,7 +110,7 @@ class UnitPool:
         centre, rest_pose = {}, {}
         for s, idx in by_style.items():
             torso = np.median(np.stack([units[i].positions[0] for i in idx]), axis=0)
-            sw = gesture_space.shoulder_width(torso)
+            sw = gesture_space.shoulder_width(torso[None])
             centre[s] = gesture_space.style_centre(sw, style_mean[s] - typical)
             rest_pose[s] = gesture_space.rest_pose(torso, gesture_space.rest_of(centre[s], sw))
         return cls(units, by_style, centre, tempo, rest_pose)

@@ -60,9 +60,11 @@ def ted_axes(v: np.ndarray, sign: float) -> np.ndarray:
     return v * np.array([sign, -1.0, 1.0])
 
 
-def shoulder_width(positions: np.ndarray) -> float:
-    p = np.asarray(positions, np.float64).reshape(-1, 10, 3)
-    return float(np.linalg.norm(p[:, 4] - p[:, 7], axis=-1).mean())
+def shoulder_width(j: np.ndarray) -> np.ndarray:
+    """(..., T, 10, 3) -> (...) the mean distance between the two shoulder joints: the unit
+    the corpus and the figures measure a body in, so bodies of any size compare."""
+    j = np.asarray(j, np.float64)
+    return np.linalg.norm(j[..., ARMS[0][0], :] - j[..., ARMS[1][0], :], axis=-1).mean(-1)
 
 
 def wrist_offsets(positions: np.ndarray) -> np.ndarray:
@@ -133,7 +135,7 @@ def place_wrists(positions: np.ndarray, offsets: np.ndarray,
     out = pos.copy()
     neck = pos[:, NECK]
     first = pos[0] if rest_frame is None else np.asarray(rest_frame, np.float64)
-    sw = shoulder_width(first)
+    sw = shoulder_width(first[None])
     for k, (s, e, w, sign) in enumerate(ARMS):
         upper = np.linalg.norm(pos[:, e] - pos[:, s], axis=-1).mean()
         fore = np.linalg.norm(pos[:, w] - pos[:, e], axis=-1).mean()
@@ -159,7 +161,8 @@ def into_gesture_space(positions: np.ndarray, source_centre: np.ndarray,
     pos = np.asarray(positions, np.float64)
     amp = np.broadcast_to(np.asarray(amplitude, np.float64), (len(pos),))[:, None, None]
     exc = amp * (wrist_offsets(pos) - source_centre[None])
-    drop = DROP_LIMIT_SW * shoulder_width(pos[0] if rest_frame is None else rest_frame)
+    first = pos[0] if rest_frame is None else np.asarray(rest_frame, np.float64)
+    drop = DROP_LIMIT_SW * shoulder_width(first[None])
     exc[..., 1] = np.where(exc[..., 1] < 0, drop * np.tanh(exc[..., 1] / drop), exc[..., 1])
     offsets = centre[None] + exc
     return place_wrists(pos, offsets, rest_frame).astype(np.float32)

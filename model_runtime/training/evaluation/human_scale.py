@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ... import timing
+from ..corpus.gesture_space import shoulder_width
 from . import metrics
 
 FPS = timing.FPS
@@ -70,12 +71,6 @@ def jerk(j: np.ndarray) -> np.ndarray:
     """(..., T, 10, 3) -> (..., T - 3) mean wrist jerk magnitude, m/s^3."""
     w = j[..., list(WRISTS), :]
     return np.linalg.norm(np.diff(w, 3, axis=-3), axis=-1).mean(-1) * FPS ** 3
-
-
-def shoulder_width(j: np.ndarray) -> np.ndarray:
-    """(..., T, 10, 3) -> (...) the clip's mean shoulder width."""
-    s = j[..., SHOULDERS[0], :] - j[..., SHOULDERS[1], :]
-    return np.linalg.norm(s, axis=-1).mean(-1)
 
 
 def wrist_speed_sw(j: np.ndarray) -> np.ndarray:
