@@ -4,6 +4,7 @@
 import numpy as np
 import pytest
 
+from model_runtime.generate import BUNDLED_WEIGHTS
 from model_runtime.training.corpus.bandai import MotionClip
 from model_runtime.training.evaluation import gesture_figures as gf
 from model_runtime.training.evaluation import human_scale as hs
@@ -368,25 +369,28 @@ SETTLED_SHORT_PAUSES_MIN = 0.5
 SEED_POSE_HONOURED_MIN = {"s2ag": 0.8, "raw_wave": 0.5}
 
 
-@pytest.mark.parametrize("model", ["s2ag", "raw_wave"])
+def _bundled(model: str, data_dir, clip_names):
+    """A bundled model as the add-on runs it inside Blender (`generate.generate`, the numpy
+    engine), the shared clips named, and its training bone lengths."""
+    from model_runtime import backend
+    from model_runtime.weights import load_bundle
+
+    bundle = load_bundle(BUNDLED_WEIGHTS[model])
+    gen = gf.NetworkGenerator(bundle, backend.load_engine(bundle.config, bundle.generator,
+                                                          prefer="numpy"))
+    clips = {s.name: s for s in gf.shared_speech(data_dir / "speech")}
+    lengths = np.asarray(bundle.skeleton["training_bone_lengths_m"], np.float32)
+    return bundle, gen, [clips[n] for n in clip_names], lengths
+
+
+@pytest.mark.parametrize("model", sorted(BUNDLED_WEIGHTS))
 def test_the_bundled_model_follows_the_speech(data_dir, model):
     """Fails if a bundled model stops following the speech: reversing the speech must
     move the wrists more than another noise seed does, and the hands must keep gesturing
     through a short pause; and if it stops starting from a given seed pose. Through
     `generate.generate`, as the add-on runs the model."""
-    from model_runtime.generate import BUNDLED_WEIGHTS
-    from model_runtime.weights import load_bundle
-
-    from model_runtime import backend
-
-    bundle = load_bundle(BUNDLED_WEIGHTS[model])
-    # the numpy engine, as inside Blender
-    gen = gf.NetworkGenerator(bundle, backend.load_engine(bundle.config, bundle.generator,
-                                                          prefer="numpy"))
-    clips = {s.name: s for s in gf.shared_speech(data_dir / "speech")}
-    pick = [clips[n] for n in ("LJ001-0001", "LJ001-0003",
-                               "sense_and_sensibility_01_austen_64kb-0870")]
-    lengths = np.asarray(bundle.skeleton["training_bone_lengths_m"], np.float32)
+    bundle, gen, pick, lengths = _bundled(model, data_dir, (
+        "LJ001-0001", "LJ001-0003", "sense_and_sensibility_01_austen_64kb-0870"))
     n = len(bundle.speakers)
     fig = gf.figures(gen, pick, lengths, takes=4, styles=[0, n // 2, n - 1])
     assert fig["reversed_over_seed"] >= REVERSED_OVER_SEED_MIN, fig
@@ -412,21 +416,13 @@ CHECK_STYLES = ("d1-hdrB/angry", "d1-hdrB/happy", "d2-hdrA/active", "d1-hdrA/chi
                 "d1-hdrB/sad", "d1-hdrA/tired", "d2-hdrA/elderly", "d2-hdrA/exhausted")
 
 
-@pytest.mark.parametrize("model", ["s2ag", "raw_wave"])
+@pytest.mark.parametrize("model", sorted(BUNDLED_WEIGHTS))
 def test_the_bundled_model_gestures_at_a_human_scale_in_its_styles(data_dir, model):
     """Fails if a bundled model's hands collapse together or its aroused styles stop moving
     faster than its calm ones, on two shared clips, four aroused and four calm styles, two
     takes each; through `generate.generate` with the numpy engine, as inside Blender."""
-    from model_runtime import backend
-    from model_runtime.generate import BUNDLED_WEIGHTS
-    from model_runtime.weights import load_bundle
-
-    bundle = load_bundle(BUNDLED_WEIGHTS[model])
-    gen = gf.NetworkGenerator(bundle, backend.load_engine(bundle.config, bundle.generator,
-                                                          prefer="numpy"))
-    clips = {s.name: s for s in gf.shared_speech(data_dir / "speech")}
-    pick = [clips[n] for n in ("LJ001-0001", "sense_and_sensibility_01_austen_64kb-0870")]
-    lengths = np.asarray(bundle.skeleton["training_bone_lengths_m"], np.float32)
+    bundle, gen, pick, lengths = _bundled(model, data_dir, (
+        "LJ001-0001", "sense_and_sensibility_01_austen_64kb-0870"))
     styles = [list(bundle.speakers).index(label) for label in CHECK_STYLES]
     r = hs.human_scale_check(gen, pick, lengths, styles, takes=2)
     assert r["hands_apart_sw"] >= HANDS_APART_MIN_SW, r
