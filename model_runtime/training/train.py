@@ -52,7 +52,7 @@ LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset 
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
                    "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed",
-                   "speed_match", "speed_level", "spread_level")
+                   "speed_match", "speed_level", "spread_level", "gan_weight")
 
 
 # --------------------------------------------------------------------------- data
@@ -296,6 +296,10 @@ def parse_args(argv=None):
                     help="steps of regression (Huber, KLD, diversity) before the adversarial "
                          "loss joins, so the discriminator cannot take over a generator that "
                          "has not yet learnt to follow the speech")
+    ap.add_argument("--gan-weight", type=float, default=LossWeights.gan,
+                    help="weight of the adversarial loss (the reference's 5, against 500 "
+                         "for the Huber loss); more asks for motion the discriminator "
+                         "takes for captured, less averaged by the regression")
     ap.add_argument("--seed-follow", type=float, default=0.0,
                     help="extra weight of the seed frames in the Huber loss (0: the "
                          "reference's equal weight); makes each window continue from the "
@@ -437,7 +441,8 @@ def run(args) -> dict:
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
     trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps,
-                          weights=LossWeights(seed_follow=args.seed_follow,
+                          weights=LossWeights(gan=args.gan_weight,
+                                              seed_follow=args.seed_follow,
                                               speed_match=args.speed_match,
                                               speed_level=args.speed_level,
                                               spread_level=args.spread_level))
