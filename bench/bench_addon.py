@@ -7,7 +7,10 @@ builds the metarig-named A-pose rig of tests/keyframes_bpy_helper.py, adds the s
 sound strip and its plain-text transcript as the text file (aligned automatically), and times
 `bpy.ops.s2ag.animate()` with 8 style samples on the numpy engine; then the pipeline's three
 steps called one by one (prepare: audio decode + inputs; run: alignment, features, synthesis;
-write: retargeting + keys). Prints one table. The bulk-keys vs keyframe_insert comparison is
+write: retargeting + keys); then `animate()` again with the same words already timed (a
+.words.json, as a recogniser exports it), where no alignment runs. The 1 s target is the
+timed transcript's: a plain text's alignment has its own limit (3 s for 60 s). Prints one
+table. The bulk-keys vs keyframe_insert comparison is
 bench_keys.py's. Run by hand:
 
     .venv/bin/python bench/bench_addon.py [--seconds 60] [--samples 8] [--repeats 3]
@@ -177,12 +180,13 @@ def _rows(r: dict, k: int) -> list:
         _row(f"  of which: synthesis, numpy engine, K={k} (the rest)", synth),
         _row(f"write: retarget + bulk keys, {k} takes", st["write"]),
         _row("prepare + run + write", summed),
-        _row("bpy.ops.s2ag.animate() end to end", r["animate"])]
+        _row("animate() end to end, plain text (aligned)", r["animate"]),
+        _row("animate() end to end, timed words (.words.json)", r["animate_timed"])]
 
 
 def report(args, r: dict, bundled: bool, weights: Path, n_clips: int, spoken: float,
            setup: dict) -> None:
-    anim = r["animate"]
+    anim = r["animate_timed"]
     best, median = min(anim), statistics.median(anim)
     print(_env_line(r["env"]))
     print(f"after enabling the add-on: OpenBLAS core {r['blas_core']}"
@@ -191,7 +195,8 @@ def report(args, r: dict, bundled: bool, weights: Path, n_clips: int, spoken: fl
     print("\n".join(_weights_lines(bundled, weights)))
     print(f"speech: {args.seconds:g} s WAV at 16 kHz = {n_clips} public-domain clips "
           f"({spoken:.1f} s spoken, the rest as pauses between them); plain-text transcript, "
-          f"{r['words']} words, aligned automatically")
+          f"{r['words']} words, aligned automatically; then those words timed, as a "
+          ".words.json")
     print(f"rig: '{r['rig']}' (Rigify metarig names, A-pose), {r['mapped']} of 9 joints mapped, "
           f"{r['fps']:g} fps; {args.samples} style samples, engine 'numpy'; "
           f"{r['keys']:,} keys per run ({r['frames']} frames per take)")
@@ -204,9 +209,10 @@ def report(args, r: dict, bundled: bool, weights: Path, n_clips: int, spoken: fl
           f"{'best s':>8} | {'median s':>8} |")
     print(f"|{'-' * 54}|{'-' * 10}|{'-' * 10}|")
     print("\n".join(_rows(r, args.samples)))
-    print(f"| {'target: end to end <= 1 s':<52} | {_yes(best):>8} | {_yes(median):>8} |")
+    print(f"| {'target: end to end, timed words <= 1 s':<52} | {_yes(best):>8} | "
+          f"{_yes(median):>8} |")
     print()
-    print(f"1 s target, s2ag.animate end to end: best {best:.3f} s -> {_yes(best)}, "
+    print(f"1 s target, s2ag.animate end to end with timed words: best {best:.3f} s -> {_yes(best)}, "
           f"median {median:.3f} s -> {_yes(median)}"
           + ("" if bundled else " (UNTRAINED weights)"))
 
@@ -259,7 +265,7 @@ def _fcurves(action):
     return anim_utils.action_get_channelbag_for_slot(action, action.slots[0]).fcurves
 
 
-def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
+def _stages_once(bpy, pipeline) -> tuple[dict, list, list]:
     """One prepare / run / write, each timed; the sub-steps timed again on their own."""
     ctx = bpy.context
     mr = f"{MODULE}.model_runtime"
@@ -279,7 +285,7 @@ def _stages_once(bpy, pipeline) -> tuple[dict, list, int]:
     windows = syn.plan_windows(len(wav), geometry=geometry)
     _, t["features"] = _timed(syn.window_inputs, wav, words, vocab_cls.from_list(
         job.bundle.vocab), windows, job.bundle.config.hears_waveform, geometry)
-    return t, written, len(words)
+    return t, written, words
 
 
 def _env(bpy) -> dict:
@@ -312,10 +318,15 @@ def in_bpy(zip_path, weights, wav, txt, k, repeats) -> int:
     r["animate"] = [_animate_once(bpy) for _ in range(repeats)]
     runs = [_stages_once(bpy, pipeline) for _ in range(repeats)]
     r["stages"] = {name: [t[name] for t, _, _ in runs] for name in runs[0][0]}
-    written = runs[-1][1]
+    written, words = runs[-1][1], runs[-1][2]
+    timed = Path(txt).with_suffix(".words.json")
+    timed.write_text(json.dumps({"words": [{"word": w.word, "start": w.start, "end": w.end}
+                                           for w in words]}))
+    bpy.context.scene.s2ag.text_file = str(timed)
+    r["animate_timed"] = [_animate_once(bpy) for _ in range(repeats)]
     r["keys"] = sum(len(fc.keyframe_points) for a in written for fc in _fcurves(a))
     r["frames"] = int(written[0].frame_range[1] - written[0].frame_range[0]) + 1
-    r["words"], r["rig"], r["fps"] = runs[-1][2], obj.name, bpy.context.scene.render.fps
+    r["words"], r["rig"], r["fps"] = len(words), obj.name, bpy.context.scene.render.fps
     r["mapped"] = sum(1 for row in bpy.context.scene.s2ag.bone_map if row.bone)
     print("RESULT:" + json.dumps(r), flush=True)
     return 0
