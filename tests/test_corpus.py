@@ -213,6 +213,19 @@ def test_pauses_are_lengthened_at_the_speech_own_silences(two_sentences):
     assert np.abs(out[n_before:n_before + 16000]).max() < 1e-3
 
 
+def test_some_utterances_get_one_long_silence_to_rest_in(two_sentences):
+    wav, words, _, _ = two_sentences
+    rng = np.random.default_rng(0)
+    added = [(len(pauses.lengthen_pauses(wav, words, rng)[0]) - len(wav)) / 16000
+             for _ in range(40)]
+    long_ones = [a for a in added if a >= pauses.LONG_EXTRA_S[0]]
+    # about LONG_SHARE of the draws, each within the long range (one pause between the two
+    # sentences: it is either long or at most EXTRA_S)
+    assert 0.15 <= len(long_ones) / len(added) <= 0.6
+    assert all(a <= pauses.LONG_EXTRA_S[1] + 1e-3 for a in long_ones)
+    assert all(a <= pauses.EXTRA_S[1] + 1e-3 for a in added if a not in long_ones)
+
+
 def test_noise_floor_sits_at_its_level_under_the_speech(two_sentences):
     wav, words, silence_start, silence_end = two_sentences
     speech = speaking_power(wav)
