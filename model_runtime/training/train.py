@@ -22,6 +22,7 @@ checkpointed, so resuming gives the same next losses as not stopping.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -29,6 +30,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -40,7 +42,7 @@ from .corpus.store import Corpus
 from ..errors import S2AGInputError
 from ..timing import STRIDE_FRAMES as SYNTHESIS_STRIDE
 from ..timing import WINDOW_SAMPLES
-from ..model_torch import canonical_tensors, load_tensors
+from ..model_torch import PoseGenerator, canonical_tensors, load_tensors
 from .step import Batch, LossWeights, S2AGTrainer, huber
 from ..weights import ModelBundle, read_safetensors, save_bundle, write_safetensors
 
@@ -257,17 +259,19 @@ def _hms(s: float) -> str:
 
 
 @torch.no_grad()
-def validation_huber(trainer: S2AGTrainer, data: WindowData, batch: int = 256) -> float:
+def validation_huber(gen: PoseGenerator, data: WindowData, device: str,
+                     batch: int = 256) -> float:
+    """The generator's Huber loss on data's windows past the seed (mean style, no noise)."""
     if data.n == 0:
         return float("nan")
-    trainer.gen.eval()
+    gen.eval()
     total = 0.0
     for a in range(0, data.n, batch):
-        b = data.batch(np.arange(a, min(a + batch, data.n))).to(trainer.device)
-        eps = torch.zeros(len(b.speakers), trainer.cfg.z_size, device=trainer.device)
-        out = trainer.gen(b.pre_seq, b.words, b.audio, b.speakers, eps=eps)[0]
+        b = data.batch(np.arange(a, min(a + batch, data.n))).to(device)
+        eps = torch.zeros(len(b.speakers), gen.cfg.z_size, device=device)
+        out = gen(b.pre_seq, b.words, b.audio, b.speakers, eps=eps)[0]
         total += huber(out[:, 4:], b.target[:, 4:], 0.1).item() * len(b.speakers)
-    trainer.gen.train()
+    gen.train()
     return total / data.n
 
 
@@ -360,7 +364,6 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
     loss (mean style, no noise) and, with by="figures", by the gesture-figure targets it
     meets on the shared speech (most targets first, then the lowest Huber); copy the best
     to `final`."""
-    from ..model_torch import PoseGenerator
     from ..weights import load_bundle
 
     candidates = sorted(out.glob("model*.safetensors"))
@@ -376,10 +379,8 @@ def select_best(out: Path, corpus: Corpus, final: Path, split: str = "val",
         bundle = load_bundle(path)
         if data is None:
             data = WindowData(corpus, split, bundle.config.variant)
-        holder = S2AGTrainer.__new__(S2AGTrainer)  # only .gen, .cfg and .device are used
-        holder.cfg, holder.device = bundle.config, device
-        holder.gen = load_tensors(PoseGenerator(bundle.config), bundle.generator).to(device)
-        scores[path.name] = validation_huber(holder, data)
+        gen = load_tensors(PoseGenerator(bundle.config), bundle.generator).to(device)
+        scores[path.name] = validation_huber(gen, data, device)
         print(f"[select] {path.name}: {split} huber {scores[path.name]:.5f}", file=sys.stderr)
         if by == "figures":
             met[path.name] = figure_targets_met(bundle, path.name, speeches, capture)
@@ -409,34 +410,99 @@ def _stop_on_sigterm() -> None:
 
 
 def run(args) -> dict:
+    """Train as `args` say (`parse_args`), or with --select-only only choose among the
+    bundles already in --out; returns the summary."""
     t0 = time.time()
     _stop_on_sigterm()
     torch.set_num_threads(max(1, args.threads))
     if args.select_only:
-        final = Path(args.final) if args.final else Path(args.out) / "model.safetensors"
-        return select_best(Path(args.out), Corpus(args.corpus), final, args.val_split,
-                           by=args.select_by)
+        return select_best(Path(args.out), Corpus(args.corpus), _final_path(args),
+                           args.val_split, by=args.select_by)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise S2AGInputError("--device cuda asked for, but this torch has no CUDA device")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    tr = _set_up(args, t0)
+    with TrainingLogs(tr.out, tr.resumed) as logs:
+        stop_reason, recent = _train(tr, logs)
+    return _finish(tr, stop_reason, recent)
+
+
+@dataclass
+class TrainingRun:
+    """What a run's steps, checkpoints, snapshots and summary share."""
+
+    args: argparse.Namespace
+    corpus: Corpus
+    trainer: S2AGTrainer
+    train: WindowData
+    val: WindowData
+    vocab: list
+    wv_info: dict
+    per_epoch: int          # the last partial batch is dropped, as in the reference
+    total: int              # the step to stop at
+    t0: float               # when this process started
+    step: int = 0
+    prior_s: float = 0.0    # training seconds before a --resume
+    resumed: bool = False
+
+    @property
+    def out(self) -> Path:
+        return Path(self.args.out)
+
+    def epochs(self) -> float:
+        return self.step / self.per_epoch
+
+    def seconds(self) -> float:
+        """Training seconds so far, those before a --resume included."""
+        return self.prior_s + time.time() - self.t0
+
+
+def _set_up(args, t0: float) -> TrainingRun:
+    """The corpus, vocabulary, trainer and windows of a run; a --resume's state restored."""
     corpus = Corpus(args.corpus)
-    resume_tensors, resume_meta = (None, None)
-    if args.resume:
-        resume_tensors, resume_meta = load_checkpoint(args.resume)
-        # a checkpoint from before an option existed ran with its default
-        defaults = vars(parse_args(["--corpus", "", "--out", ""]))
-        for key in FIXED_ON_RESUME:
-            was = resume_meta["args"].get(key, defaults[key])
-            if str(was) != str(getattr(args, key)):
-                raise S2AGInputError(f"--resume: {key} was {was!r} in the checkpoint, now "
-                                     f"{getattr(args, key)!r}; a resumed run keeps its setup")
-    base = preset(args.preset)
+    resume_tensors, resume_meta = _checked_resume(args)
+    vocab, matrix, wv_info = _vocabulary(args, corpus, resume_meta)
+    trainer = _new_trainer(args, corpus, vocab, matrix)
+    train, val = _windows(args, corpus)
+    per_epoch = train.n // args.batch
+    total = per_epoch * args.epochs
+    if args.max_steps is not None:
+        total = min(total, args.max_steps)
+    tr = TrainingRun(args, corpus, trainer, train, val, vocab, wv_info, per_epoch, total, t0)
     if resume_meta:
-        vocab, matrix, wv_info = resume_meta["vocab"], None, resume_meta["word_vectors"]
-    else:
-        vocab, matrix, wv_info = initial_vocab_and_embedding(
-            corpus, base.word_embed_dim, args.word_vectors, args.extra_vocab, args.seed)
+        restore(trainer, resume_tensors, resume_meta)
+        tr.step, tr.prior_s = int(resume_meta["step"]), float(resume_meta["train_seconds"])
+        tr.resumed = True
+    return tr
+
+
+def _checked_resume(args) -> tuple[dict | None, dict | None]:
+    """--resume's checkpoint (tensors, metadata), refused where it ran with other
+    FIXED_ON_RESUME arguments; (None, None) for a new run."""
+    if not args.resume:
+        return None, None
+    tensors, meta = load_checkpoint(args.resume)
+    # a checkpoint from before an option existed ran with its default
+    defaults = vars(parse_args(["--corpus", "", "--out", ""]))
+    for key in FIXED_ON_RESUME:
+        was = meta["args"].get(key, defaults[key])
+        if str(was) != str(getattr(args, key)):
+            raise S2AGInputError(f"--resume: {key} was {was!r} in the checkpoint, now "
+                                 f"{getattr(args, key)!r}; a resumed run keeps its setup")
+    return tensors, meta
+
+
+def _vocabulary(args, corpus: Corpus, resume_meta: dict | None) -> tuple:
+    """(vocabulary, GloVe rows or None, word-vector notes): a resumed run keeps its own."""
+    if resume_meta:
+        return resume_meta["vocab"], None, resume_meta["word_vectors"]
+    return initial_vocab_and_embedding(corpus, preset(args.preset).word_embed_dim,
+                                       args.word_vectors, args.extra_vocab, args.seed)
+
+
+def _new_trainer(args, corpus: Corpus, vocab: list, matrix) -> S2AGTrainer:
+    """Both networks and their optimisers, initialised from --seed; the word embedding from
+    the GloVe rows where there are some."""
     cfg = preset(args.preset, variant=args.variant, n_words=len(vocab),
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
@@ -449,98 +515,53 @@ def run(args) -> dict:
     if matrix is not None:
         with torch.no_grad():
             trainer.gen.text_encoder.embedding.weight.copy_(torch.from_numpy(matrix))
+    return trainer
+
+
+def _windows(args, corpus: Corpus) -> tuple[WindowData, WindowData]:
+    """The training and validation windows; refused with less than one training batch."""
     train = WindowData(corpus, "train", args.variant)
     val = WindowData(corpus, args.val_split, args.variant)
     if train.n < args.batch:
         raise S2AGInputError(f"the corpus has {train.n} training windows, fewer than one "
                              f"batch of {args.batch}")
-    per_epoch = train.n // args.batch  # the last partial batch is dropped, as in the reference
-    total = per_epoch * args.epochs
-    if args.max_steps is not None:
-        total = min(total, args.max_steps)
-    step, prior_s = 0, 0.0
-    if resume_meta:
-        restore(trainer, resume_tensors, resume_meta)
-        step, prior_s = int(resume_meta["step"]), float(resume_meta["train_seconds"])
-    budget = None if args.max_minutes is None else args.max_minutes * 60.0
-    log_mode = "a" if resume_meta else "w"
-    log_keys = _log_columns(out / "train_log.csv") if resume_meta else LOSS_KEYS
-    train_log = open(out / "train_log.csv", log_mode, newline="")
-    val_log = open(out / "val_log.csv", log_mode, newline="")
-    tw, vw = csv.writer(train_log), csv.writer(val_log)
-    if not resume_meta:
-        tw.writerow(["step", "epoch", "seconds", *log_keys])
-        vw.writerow(["step", "epoch", "val_huber"])
-    meta = {"args": vars(args), "vocab": vocab, "word_vectors": wv_info,
-            "corpus_sha256": corpus.manifest["corpus_sha256"]}
-    progress = Progress(total, budget)
-    last_ckpt, recent, stop_reason = time.time(), [], "steps"
-    print(f"[train] {args.variant}/{args.preset} on {train.n} windows ({per_epoch} steps an "
-          f"epoch), {val.n} validation; {sum(p.numel() for p in trainer.gen.parameters())} "
-          f"generator parameters; {wv_info['word_vectors']}", file=sys.stderr, flush=True)
-    try:
-        while step < total:
-            elapsed = prior_s + time.time() - t0
-            if budget is not None and elapsed >= budget:
-                stop_reason = "time budget"
-                break
-            epoch, k = divmod(step, per_epoch)
-            idx = epoch_order(args.seed, epoch, train.n)[k * args.batch:(k + 1) * args.batch]
-            ts = time.time()
-            prev = train.self_seed_rows(idx, args.self_seed,
-                                        np.random.default_rng([args.seed, 2000 + step]))
-            losses = trainer.step(train.batch(idx), prev)
-            step += 1
-            dt = time.time() - ts
-            recent = (recent + [losses])[-100:]
-            tw.writerow([step, f"{step / per_epoch:.4f}", f"{dt:.3f}",
-                         *(f"{losses[k]:.6g}" if k in losses else "" for k in log_keys)])
-            progress.update(step, step / per_epoch, prior_s + time.time() - t0, dt, losses)
-            if step % per_epoch == 0 or step == total:
-                vw.writerow([step, f"{step / per_epoch:.4f}",
-                             f"{validation_huber(trainer, val):.6g}"])
-                val_log.flush()
-                train_log.flush()
-            if args.snapshot_steps and step % args.snapshot_steps == 0:
-                _snapshot(out, trainer, corpus, vocab, args, wv_info, step, per_epoch,
-                          prior_s + time.time() - t0)
-            if time.time() - last_ckpt > args.ckpt_minutes * 60:
-                _checkpoint(out, trainer, meta, step, prior_s + time.time() - t0)
-                last_ckpt = time.time()
-    except KeyboardInterrupt:
-        stop_reason = "interrupted"
-    progress.close()
-    wall = prior_s + time.time() - t0
-    _checkpoint(out, trainer, meta, step, wall)
-    train_log.close()
-    val_log.close()
-    final_val = validation_huber(trainer, val)
-    bundle_path = Path(args.final) if args.final else out / "model.safetensors"
-    summary = {
-        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": "python -m model_runtime.training.train " + " ".join(sys.argv[1:]),
-        "stop_reason": stop_reason, "steps": step, "epochs": round(step / per_epoch, 3),
-        "train_seconds": round(wall, 1), "train_windows": train.n, "val_windows": val.n,
-        "val_huber": final_val, "config": cfg.to_dict(), "device": args.device,
-        "threads": args.threads, "torch": torch.__version__, "seed": args.seed,
-        "final_losses_mean_last_100": {k: float(np.mean([r[k] for r in recent if k in r]))
-                                       for k in LOSS_KEYS if any(k in r for r in recent)},
-        "corpus": str(Path(args.corpus).resolve()),
-        "corpus_sha256": corpus.manifest["corpus_sha256"], "word_vectors": wv_info,
-        "bundle": str(bundle_path),
-    }
-    bundle = make_bundle(trainer, corpus, vocab, summary)
-    save_bundle(bundle, bundle_path, overwrite=True)
-    if args.select_best:
-        if bundle_path.resolve() != (out / "model.safetensors").resolve():
-            # the final model joins the candidates
-            save_bundle(bundle, out / "model.safetensors", overwrite=True)
-        summary["selection"] = select_best(out, corpus, bundle_path, args.val_split,
-                                           args.device, args.select_by)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    print(f"[train] {stop_reason}: {step} steps in {_hms(wall)}, val huber {final_val:.5f}; "
-          f"wrote {bundle_path}", file=sys.stderr, flush=True)
-    return summary
+    return train, val
+
+
+class TrainingLogs:
+    """train_log.csv (a row a step) and val_log.csv (a row an epoch): new with their headers,
+    or, on --resume, appended to in the loss columns the existing log has. A context
+    manager, so both files are closed however the run ends."""
+
+    def __init__(self, out: Path, resumed: bool):
+        self.out, self.resumed = out, resumed
+        self.keys = _log_columns(out / "train_log.csv") if resumed else LOSS_KEYS
+
+    def __enter__(self) -> TrainingLogs:
+        mode = "a" if self.resumed else "w"
+        with contextlib.ExitStack() as files:   # the first is closed if the second fails
+            self._train = files.enter_context(open(self.out / "train_log.csv", mode, newline=""))
+            self._val = files.enter_context(open(self.out / "val_log.csv", mode, newline=""))
+            self._files = files.pop_all()
+        self._train_rows, self._val_rows = csv.writer(self._train), csv.writer(self._val)
+        if not self.resumed:
+            self._train_rows.writerow(["step", "epoch", "seconds", *self.keys])
+            self._val_rows.writerow(["step", "epoch", "val_huber"])
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._files.close()
+
+    def step(self, step: int, epoch: float, seconds: float, losses: dict) -> None:
+        self._train_rows.writerow([step, f"{epoch:.4f}", f"{seconds:.3f}",
+                                   *(f"{losses[k]:.6g}" if k in losses else ""
+                                     for k in self.keys)])
+
+    def validation(self, step: int, epoch: float, val_huber: float) -> None:
+        """A validation row; both logs flushed, so they can be read while the run goes on."""
+        self._val_rows.writerow([step, f"{epoch:.4f}", f"{val_huber:.6g}"])
+        self._val.flush()
+        self._train.flush()
 
 
 def _log_columns(path: Path) -> tuple:
@@ -553,21 +574,123 @@ def _log_columns(path: Path) -> tuple:
     return tuple(k for k in header[3:] if k in LOSS_KEYS) or LOSS_KEYS
 
 
-def _snapshot(out: Path, trainer, corpus, vocab, args, wv_info, step, per_epoch, seconds):
-    info = {"command": "python -m model_runtime.training.train " + " ".join(sys.argv[1:]),
-            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "train_seconds": round(seconds, 1), "steps": step,
-            "epochs": round(step / per_epoch, 3), "device": args.device,
-            "torch": torch.__version__, "seed": args.seed, "word_vectors": wv_info,
+def _train(tr: TrainingRun, logs: TrainingLogs) -> tuple[str, list]:
+    """Steps until the last one, the --max-minutes budget, or Ctrl-C / SIGTERM; validation
+    after each epoch, snapshots and timed checkpoints on the way. Returns why it stopped
+    and the last 100 steps' losses."""
+    args = tr.args
+    budget = None if args.max_minutes is None else args.max_minutes * 60.0
+    progress = Progress(tr.total, budget)
+    last_ckpt, recent, stop_reason = time.time(), [], "steps"
+    print(f"[train] {args.variant}/{args.preset} on {tr.train.n} windows ({tr.per_epoch} "
+          f"steps an epoch), {tr.val.n} validation; "
+          f"{sum(p.numel() for p in tr.trainer.gen.parameters())} generator parameters; "
+          f"{tr.wv_info['word_vectors']}", file=sys.stderr, flush=True)
+    try:
+        while tr.step < tr.total:
+            if budget is not None and tr.seconds() >= budget:
+                stop_reason = "time budget"
+                break
+            losses, dt = _train_step(tr)
+            recent = (recent + [losses])[-100:]
+            logs.step(tr.step, tr.epochs(), dt, losses)
+            progress.update(tr.step, tr.epochs(), tr.seconds(), dt, losses)
+            if tr.step % tr.per_epoch == 0 or tr.step == tr.total:
+                logs.validation(tr.step, tr.epochs(),
+                                validation_huber(tr.trainer.gen, tr.val, tr.trainer.device))
+            if args.snapshot_steps and tr.step % args.snapshot_steps == 0:
+                _snapshot(tr)
+            if time.time() - last_ckpt > args.ckpt_minutes * 60:
+                _checkpoint(tr, tr.seconds())
+                last_ckpt = time.time()
+    except KeyboardInterrupt:
+        stop_reason = "interrupted"
+    progress.close()
+    return stop_reason, recent
+
+
+def _train_step(tr: TrainingRun) -> tuple[dict, float]:
+    """One step on the next batch of the (seed, epoch) order: (losses, seconds)."""
+    args = tr.args
+    epoch, k = divmod(tr.step, tr.per_epoch)
+    idx = epoch_order(args.seed, epoch, tr.train.n)[k * args.batch:(k + 1) * args.batch]
+    ts = time.time()
+    prev = tr.train.self_seed_rows(idx, args.self_seed,
+                                   np.random.default_rng([args.seed, 2000 + tr.step]))
+    losses = tr.trainer.step(tr.train.batch(idx), prev)
+    tr.step += 1
+    return losses, time.time() - ts
+
+
+def _finish(tr: TrainingRun, stop_reason: str, recent: list) -> dict:
+    """The last checkpoint, the final validation, the bundle (and with --select-best the
+    chosen one), summary.json."""
+    args, wall = tr.args, tr.seconds()
+    _checkpoint(tr, wall)
+    final_val = validation_huber(tr.trainer.gen, tr.val, tr.trainer.device)
+    bundle_path = _final_path(args)
+    summary = _summary(tr, stop_reason, recent, wall, final_val, bundle_path)
+    bundle = make_bundle(tr.trainer, tr.corpus, tr.vocab, summary)
+    save_bundle(bundle, bundle_path, overwrite=True)
+    if args.select_best:
+        if bundle_path.resolve() != (tr.out / "model.safetensors").resolve():
+            # the final model joins the candidates
+            save_bundle(bundle, tr.out / "model.safetensors", overwrite=True)
+        summary["selection"] = select_best(tr.out, tr.corpus, bundle_path, args.val_split,
+                                           args.device, args.select_by)
+    (tr.out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(f"[train] {stop_reason}: {tr.step} steps in {_hms(wall)}, val huber "
+          f"{final_val:.5f}; wrote {bundle_path}", file=sys.stderr, flush=True)
+    return summary
+
+
+def _summary(tr: TrainingRun, stop_reason: str, recent: list, wall: float, final_val: float,
+             bundle_path: Path) -> dict:
+    args = tr.args
+    return {
+        "finished": _now(), "command": _command(),
+        "stop_reason": stop_reason, "steps": tr.step, "epochs": round(tr.epochs(), 3),
+        "train_seconds": round(wall, 1), "train_windows": tr.train.n,
+        "val_windows": tr.val.n, "val_huber": final_val, "config": tr.trainer.cfg.to_dict(),
+        "device": args.device, "threads": args.threads, "torch": torch.__version__,
+        "seed": args.seed,
+        "final_losses_mean_last_100": {k: float(np.mean([r[k] for r in recent if k in r]))
+                                       for k in LOSS_KEYS if any(k in r for r in recent)},
+        "corpus": str(Path(args.corpus).resolve()),
+        "corpus_sha256": tr.corpus.manifest["corpus_sha256"], "word_vectors": tr.wv_info,
+        "bundle": str(bundle_path),
+    }
+
+
+def _final_path(args) -> Path:
+    return Path(args.final) if args.final else Path(args.out) / "model.safetensors"
+
+
+def _command() -> str:
+    return "python -m model_runtime.training.train " + " ".join(sys.argv[1:])
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _snapshot(tr: TrainingRun) -> None:
+    args = tr.args
+    info = {"command": _command(), "finished": _now(),
+            "train_seconds": round(tr.seconds(), 1), "steps": tr.step,
+            "epochs": round(tr.epochs(), 3), "device": args.device,
+            "torch": torch.__version__, "seed": args.seed, "word_vectors": tr.wv_info,
             "val_huber": None}
-    save_bundle(make_bundle(trainer, corpus, vocab, info), out / f"model_step{step}.safetensors",
-                overwrite=True)
-    trainer.gen.train()
+    save_bundle(make_bundle(tr.trainer, tr.corpus, tr.vocab, info),
+                tr.out / f"model_step{tr.step}.safetensors", overwrite=True)
+    tr.trainer.gen.train()
 
 
-def _checkpoint(out: Path, trainer, meta: dict, step: int, seconds: float) -> None:
-    save_checkpoint(out / "checkpoint.safetensors", trainer,
-                    dict(meta, step=step, train_seconds=seconds))
+def _checkpoint(tr: TrainingRun, seconds: float) -> None:
+    meta = {"args": vars(tr.args), "vocab": tr.vocab, "word_vectors": tr.wv_info,
+            "corpus_sha256": tr.corpus.manifest["corpus_sha256"], "step": tr.step,
+            "train_seconds": seconds}
+    save_checkpoint(tr.out / "checkpoint.safetensors", tr.trainer, meta)
 
 
 def make_bundle(trainer: S2AGTrainer, corpus: Corpus, vocab: list, summary: dict):
