@@ -75,7 +75,7 @@ import hashlib
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
 
@@ -335,6 +335,164 @@ def _join_frames(n: int) -> np.ndarray:
     return hit
 
 
+def _values():
+    return field(default_factory=list)
+
+
+@dataclass
+class FigureValues:
+    """The values the figures are averaged from, gathered clip by clip over the styles (one
+    a clip unless said otherwise), each beside the method that adds it; `summary` turns
+    them into the figures."""
+
+    # speech dependence: the mean wrist distance from the output on the clip to the output
+    seed: list = _values()                      # with another noise seed
+    reversed: list = _values()                  # on the speech reversed in time
+    other_speech: list = _values()              # on another clip's speech
+    other_text: list = _values()                # under another clip's transcript
+
+    def add_speech_dependence(self, a, other_seed, reversed_, other_speech, other_text):
+        """A clip's output (joints) and its outputs changed one way each."""
+        self.seed.append(wrist_distance(a, other_seed))
+        self.reversed.append(wrist_distance(a, reversed_))
+        self.other_speech.append(wrist_distance(a, other_speech))
+        self.other_text.append(wrist_distance(a, other_text))
+
+    # per take: wrist speed against the onset strength of the clip, of another clip, and
+    # (filled by `pause_pair`) of the pause pair's first utterance under a noise floor
+    onset_r: list = _values()
+    onset_r_other: list = _values()
+    onset_r_floor: list = _values()
+    # per take: BEAT's score on the speech's onsets and on as many random ones; the same of
+    # a beat on every onset
+    beat: list = _values()
+    beat_random: list = _values()
+    beat_every_onset: list = _values()
+    beat_random_every_onset: list = _values()
+
+    def add_onsets(self, a, speed, onset, other_onset, onset_times, rng) -> None:
+        """Per take of a clip: its wrist speed against the clip's and another clip's onset
+        strength (per frame); BEAT's score on the clip's onsets (s) and on random ones."""
+        m = min(speed.shape[-1], len(onset))
+        other_onset = np.resize(other_onset, m)
+        onsets = onset_times[onset_times < m / FPS]
+        for k in range(len(speed)):
+            self.onset_r.append(pearson(speed[k, :m], onset[:m]))
+            self.onset_r_other.append(pearson(speed[k, :m], other_onset))
+            if len(onsets):
+                beats = metrics.kinematic_beats(a[k])
+                self.beat.append(metrics.beat_consistency(onsets, beats))
+                random_onsets = rng.uniform(0, m / FPS, len(onsets))
+                self.beat_random.append(metrics.beat_consistency(random_onsets, beats))
+                self.beat_every_onset.append(metrics.beat_consistency(onsets, onsets))
+                self.beat_random_every_onset.append(
+                    metrics.beat_consistency(random_onsets, onsets))
+
+    speed: list = _values()                     # mean wrist speed (m/s)
+    jerk: list = _values()
+    join_jerk: list = _values()                 # where two synthesis windows meet (networks)
+    other_jerk: list = _values()                # on the other frames
+
+    def add_motion(self, a, speed, windows: bool) -> None:
+        """A clip's wrist speed and jerk (at the window joins and elsewhere, with windows)."""
+        self.speed.append(float(speed.mean()))
+        jk = jerk(a)
+        self.jerk.append(float(jk.mean()))
+        if windows and jk.shape[-1] > STRIDE_FRAMES:
+            hit = _join_frames(a.shape[-3])
+            self.join_jerk.append(float(jk[..., hit].mean()))
+            self.other_jerk.append(float(jk[..., ~hit].mean()))
+
+    # the pause pair: mean wrist speed in the pause, without its last 0.5 s, while speaking;
+    # in the pause and while speaking under a noise floor
+    pause_speed: list = _values()
+    settled_speed: list = _values()
+    speaking_speed: list = _values()
+    pause_speed_floor: list = _values()
+    speaking_speed_floor: list = _values()
+
+    def add_pause(self, speed, speed_floor, in_pause, settled, speaking) -> None:
+        """The pause pair's wrist speeds, plain and under the noise floor, and its frames."""
+        self.pause_speed.append(float(speed[:, in_pause].mean()))
+        self.settled_speed.append(float(speed[:, settled].mean()))
+        self.speaking_speed.append(float(speed[:, speaking].mean()))
+        self.pause_speed_floor.append(float(speed_floor[:, in_pause].mean()))
+        self.speaking_speed_floor.append(float(speed_floor[:, speaking].mean()))
+
+    # appended to by `figures` and `pause_pair` as they go
+    short_pause: list = _values()               # `human_scale.pause_sums`: clips, pause pairs
+    long_silence: list = _values()              # the first LONG_SILENCE_CLIPS of each style
+    stride_ac: list = _values()                 # per style and take, the continuous speech
+    seed_pose: list = _values()                 # per style and seed pose (networks)
+    space: list = _values()                     # `gesture_space` dicts
+    # per style
+    size: list = _values()                      # `human_scale.clip_figures` dicts
+    take_means: dict = field(default_factory=dict)  # style -> (takes, 10, 3) mean poses
+    by_style: dict = field(default_factory=dict)    # style name -> its STYLE_KEYS figures
+
+    def add_style(self, style: int, name: str, clip_means: list, clip_sizes: list) -> None:
+        """A style's clips: each take's mean pose per clip, each clip's size figures."""
+        self.take_means[style] = np.mean(clip_means, axis=0)     # (takes, 10, 3)
+        self.size += clip_sizes
+        self.by_style[name] = hs.mean_figures(clip_sizes, hs.STYLE_KEYS)
+
+    def summary(self, names: list, real: dict, capture: dict) -> dict:
+        """The figures; `real`: the training motion's (`real_motion`), `capture`: the
+        captured clips' (`human_scale.capture_reference`), each possibly empty."""
+        seed, speaking, jerk_m_s3 = _mean(self.seed), _mean(self.speaking_speed), _mean(self.jerk)
+        beat_random = _mean(self.beat_random)
+        out = {
+            "seed_wrist_cm": 100 * seed,
+            "reversed_over_seed": _mean(self.reversed) / seed if seed > 0 else float("inf"),
+            "other_speech_over_seed": (_mean(self.other_speech) / seed if seed > 0
+                                       else float("inf")),
+            "other_text_over_seed": _mean(self.other_text) / seed if seed > 0 else float("inf"),
+            "reversed_wrist_cm": 100 * _mean(self.reversed),
+            "pause_over_speaking": _mean(self.pause_speed) / speaking,
+            "settled_over_speaking": _mean(self.settled_speed) / speaking,
+            "pause_over_speaking_floor": (_mean(self.pause_speed_floor)
+                                          / _mean(self.speaking_speed_floor)),
+            "onset_correlation": _mean(self.onset_r),
+            "onset_correlation_floor": _mean(self.onset_r_floor),
+            "onset_correlation_other_speech": _mean(self.onset_r_other),
+            "beat_consistency": _mean(self.beat),
+            "beat_consistency_random_onsets": beat_random,
+            "beat_margin": _mean(self.beat) - beat_random,
+            "beat_margin_every_onset": (_mean(self.beat_every_onset)
+                                        - _mean(self.beat_random_every_onset)),
+            "stride_autocorrelation": _mean(self.stride_ac),
+            "jerk_m_s3": jerk_m_s3,
+            "jerk_ratio": jerk_m_s3 / real["jerk"] if real.get("jerk") else float("nan"),
+            "wrist_speed_m_s": _mean(self.speed),
+            "speed_ratio": _mean(self.speed) / real["speed"] if real.get("speed") else float("nan"),
+            "join_jerk_ratio": (_mean(self.join_jerk) / _mean(self.other_jerk)
+                                if self.join_jerk else float("nan")),
+            "seed_pose_honoured": _mean(self.seed_pose),
+        }
+        for key in ("above_head", "above_shoulder", "in_gesture_space"):
+            out[key] = float(np.mean([s[key] for s in self.space]))
+        out.update(style_separation(self.take_means, names))
+        out.update(self._human_scale(capture, jerk_m_s3))
+        return out
+
+    def _human_scale(self, capture: dict, jerk_m_s3: float) -> dict:
+        captured = capture.get("styles", {})
+        out = {**hs.mean_figures(self.size, hs.SIZE_KEYS),
+               "settled_short_pauses": hs.pooled_pause_ratio(self.short_pause),
+               "long_silence_over_speaking": _mean(self.long_silence),
+               "jerk_over_capture": (jerk_m_s3 / capture["jerk"] if capture.get("jerk")
+                                     else float("nan")),
+               "aroused_over_calm_capture": capture.get("aroused_over_calm", float("nan")),
+               "styles": {s: {"generated": f, "captured": captured.get(s)}
+                          for s, f in self.by_style.items()}}
+        out.update(hs.style_comparison(self.by_style, captured))
+        return out
+
+
+def _mean(values: list) -> float:
+    return float(np.nanmean(values)) if values else float("nan")
+
+
 def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
             styles: list[int] | None = None, real: dict | None = None,
             log=lambda msg: None, capture: dict | None = None) -> dict:
@@ -352,14 +510,7 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
     onset_times = [speech_onsets.onset_times(s.wav) for s in speeches]
     cont_wav, cont_words = continuous(speeches)
     rng = np.random.default_rng(0)
-    acc: dict = {k: [] for k in ("seed", "reversed", "other_speech", "other_text",
-                                 "onset_r", "onset_r_other", "beat", "beat_random",
-                                 "beat_every_onset", "beat_random_every_onset",
-                                 "pause_speed", "settled_speed", "speaking_speed", "stride_ac", "jerk",
-                                 "join_jerk", "other_jerk", "speed", "pause_speed_floor",
-                                 "speaking_speed_floor", "onset_r_floor", "seed_pose",
-                                 "short_pause", "long_silence")}
-    space, take_means, size, by_style = [], {}, [], {}
+    v = FigureValues()
     for si in styles:
         t0 = time.time()
         means, style_size = [], []
@@ -372,76 +523,52 @@ def figures(gen, speeches: list[Speech], bone_lengths, takes: int = 8,
                           bone_lengths)
             w = joints_of(gen(s.wav, stretched(other.words, s.seconds), si, 0, takes),
                           bone_lengths)
-            acc["seed"].append(wrist_distance(a, b))
-            acc["reversed"].append(wrist_distance(a, r))
-            acc["other_speech"].append(wrist_distance(a, o))
-            acc["other_text"].append(wrist_distance(a, w))
+            v.add_speech_dependence(a, b, r, o, w)
             speed = wrist_speed(a)
-            acc["speed"].append(float(speed.mean()))
-            m = min(speed.shape[-1], len(onset[i]))
-            other_onset = np.resize(onset[(i + 1) % n], m)
-            onsets = onset_times[i][onset_times[i] < m / FPS]
-            for k in range(takes):
-                acc["onset_r"].append(pearson(speed[k, :m], onset[i][:m]))
-                acc["onset_r_other"].append(pearson(speed[k, :m], other_onset))
-                if len(onsets):
-                    beats = metrics.kinematic_beats(a[k])
-                    acc["beat"].append(metrics.beat_consistency(onsets, beats))
-                    random_onsets = rng.uniform(0, m / FPS, len(onsets))
-                    acc["beat_random"].append(metrics.beat_consistency(random_onsets, beats))
-                    acc["beat_every_onset"].append(metrics.beat_consistency(onsets, onsets))
-                    acc["beat_random_every_onset"].append(
-                        metrics.beat_consistency(random_onsets, onsets))
-            jk = jerk(a)
-            acc["jerk"].append(float(jk.mean()))
-            if gen.windows and jk.shape[-1] > STRIDE_FRAMES:
-                hit = _join_frames(a.shape[-3])
-                acc["join_jerk"].append(float(jk[..., hit].mean()))
-                acc["other_jerk"].append(float(jk[..., ~hit].mean()))
-            space.append(gesture_space(a))
+            v.add_motion(a, speed, gen.windows)
+            v.add_onsets(a, speed, onset[i], onset[(i + 1) % n], onset_times[i], rng)
+            v.space.append(gesture_space(a))
             means.append(a.mean(axis=-3))            # (takes, 10, 3) per clip
             style_size.append(hs.clip_figures(a))
-            acc["short_pause"].append(hs.pause_sums(hs.wrist_speed_sw(a), s.words))
+            v.short_pause.append(hs.pause_sums(hs.wrist_speed_sw(a), s.words))
             if i < hs.LONG_SILENCE_CLIPS:
-                acc["long_silence"].append(long_silence(gen, s, other, si, takes, bone_lengths))
-            # a pause between this clip and the next
-            wav, words = joined(s, other, PAUSE_S)
-            pj = joints_of(gen(wav, words, si, 0, takes), bone_lengths)
-            p = wrist_speed(pj)
-            acc["short_pause"].append(hs.pause_sums(hs.wrist_speed_sw(pj), words))
-            # the same as a microphone in a room records it (for diagnosis, not a target)
-            floored = recording.with_floor(wav, NOISE_FLOOR_DB, "pink",
-                                           np.random.default_rng([si, i]))
-            pn = wrist_speed(joints_of(gen(floored, words, si, 0, takes), bone_lengths))
-            first = min(pn.shape[-1], len(onset[i]))     # the first utterance's frames
-            acc["onset_r_floor"] += [pearson(pn[k, :first], onset[i][:first])
-                                     for k in range(takes)]
-            last = max(x.end for x in s.words)
-            first2 = s.seconds + PAUSE_S + min(x.start for x in other.words)
-            last2 = s.seconds + PAUSE_S + max(x.end for x in other.words)
-            t = np.arange(p.shape[-1]) / FPS
-            in_pause = (t >= last + PAUSE_SETTLE_S) & (t < s.seconds + PAUSE_S)
-            speaking = (((t >= min(x.start for x in s.words)) & (t <= last))
-                        | ((t >= first2) & (t <= last2)))
-            acc["pause_speed"].append(float(p[:, in_pause].mean()))
-            settled = in_pause & (t < s.seconds + PAUSE_S - PAUSE_PREPARE_S)
-            acc["settled_speed"].append(float(p[:, settled].mean()))
-            acc["speaking_speed"].append(float(p[:, speaking].mean()))
-            acc["pause_speed_floor"].append(float(pn[:, in_pause].mean()))
-            acc["speaking_speed_floor"].append(float(pn[:, speaking].mean()))
+                v.long_silence.append(long_silence(gen, s, other, si, takes, bone_lengths))
+            pause_pair(v, gen, s, other, si, i, takes, bone_lengths, onset[i])
         c = joints_of(gen(cont_wav, cont_words, si, 0, takes), bone_lengths)
         height = -c[..., list(WRISTS), 1].mean(-1)
-        for k in range(takes):
-            acc["stride_ac"].append(pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:]))
-        take_means[si] = np.mean(means, axis=0)     # (takes, 10, 3)
-        size += style_size
-        by_style[gen.styles[si]] = hs.mean_figures(style_size, hs.STYLE_KEYS)
+        v.stride_ac += [pearson(height[k, :-STRIDE_FRAMES], height[k, STRIDE_FRAMES:])
+                        for k in range(takes)]
+        v.add_style(si, gen.styles[si], means, style_size)
         if gen.takes_seed_pose:
-            acc["seed_pose"] += seed_pose_honoured(gen, speeches[0], si)
+            v.seed_pose += seed_pose_honoured(gen, speeches[0], si)
         log(f"style {si} ({gen.styles[si]}): {time.time() - t0:.1f} s")
-    out = _summary(acc, space, take_means, gen.styles, real or {})
-    out.update(_human_scale_summary(acc, size, by_style, capture or {}, jerk_m_s3=out["jerk_m_s3"]))
-    return out
+    return v.summary(gen.styles, real or {}, capture or {})
+
+
+def pause_pair(v: FigureValues, gen, s: Speech, other: Speech, style: int, i: int, takes: int,
+               bone_lengths, onset: np.ndarray) -> None:
+    """Clip `s` (the i-th, `onset` its onset strength) and `other` with a pause between
+    them: their short pauses, the wrist speeds in the pause and while speaking; the same
+    under a noise floor, and its first utterance's onset correlation."""
+    wav, words = joined(s, other, PAUSE_S)
+    pj = joints_of(gen(wav, words, style, 0, takes), bone_lengths)
+    p = wrist_speed(pj)
+    v.short_pause.append(hs.pause_sums(hs.wrist_speed_sw(pj), words))
+    # the same as a microphone in a room records it (for diagnosis, not a target)
+    floored = recording.with_floor(wav, NOISE_FLOOR_DB, "pink",
+                                   np.random.default_rng([style, i]))
+    pn = wrist_speed(joints_of(gen(floored, words, style, 0, takes), bone_lengths))
+    first = min(pn.shape[-1], len(onset))     # the first utterance's frames
+    v.onset_r_floor += [pearson(pn[k, :first], onset[:first]) for k in range(takes)]
+    last = max(x.end for x in s.words)
+    first2 = s.seconds + PAUSE_S + min(x.start for x in other.words)
+    last2 = s.seconds + PAUSE_S + max(x.end for x in other.words)
+    t = np.arange(p.shape[-1]) / FPS
+    in_pause = (t >= last + PAUSE_SETTLE_S) & (t < s.seconds + PAUSE_S)
+    speaking = (((t >= min(x.start for x in s.words)) & (t <= last))
+                | ((t >= first2) & (t <= last2)))
+    settled = in_pause & (t < s.seconds + PAUSE_S - PAUSE_PREPARE_S)
+    v.add_pause(p, pn, in_pause, settled, speaking)
 
 
 def long_silence(gen, s: Speech, other: Speech, style: int, takes: int, bone_lengths) -> float:
@@ -452,22 +579,6 @@ def long_silence(gen, s: Speech, other: Speech, style: int, takes: int, bone_len
                                  s.seconds + hs.LONG_SILENCE_S)
 
 
-def _human_scale_summary(acc: dict, size: list, by_style: dict, capture: dict,
-                         jerk_m_s3: float) -> dict:
-    captured = capture.get("styles", {})
-    out = {**hs.mean_figures(size, hs.SIZE_KEYS),
-           "settled_short_pauses": hs.pooled_pause_ratio(acc["short_pause"]),
-           "long_silence_over_speaking": (float(np.nanmean(acc["long_silence"]))
-                                          if acc["long_silence"] else float("nan")),
-           "jerk_over_capture": (jerk_m_s3 / capture["jerk"] if capture.get("jerk")
-                                 else float("nan")),
-           "aroused_over_calm_capture": capture.get("aroused_over_calm", float("nan")),
-           "styles": {s: {"generated": f, "captured": captured.get(s)}
-                      for s, f in by_style.items()}}
-    out.update(hs.style_comparison(by_style, captured))
-    return out
-
-
 def capture_column(clips: list, ref: dict) -> dict:
     """The captured clips' own size and gesture-space figures (no speech: no speech, pause
     or style-rank figures), a reference column for the table; `ref`: their
@@ -475,40 +586,6 @@ def capture_column(clips: list, ref: dict) -> dict:
     clips = hs.speech_like(clips)
     space = hs.mean_figures([gesture_space(c.positions) for c in clips])
     return {**ref["size"], **space, "aroused_over_calm": ref["aroused_over_calm"]}
-
-
-def _summary(acc: dict, space: list, take_means: dict, names: list, real: dict) -> dict:
-    mean = lambda k: float(np.nanmean(acc[k])) if acc[k] else float("nan")  # noqa: E731
-    seed = mean("seed")
-    out = {
-        "seed_wrist_cm": 100 * seed,
-        "reversed_over_seed": mean("reversed") / seed if seed > 0 else float("inf"),
-        "other_speech_over_seed": mean("other_speech") / seed if seed > 0 else float("inf"),
-        "other_text_over_seed": mean("other_text") / seed if seed > 0 else float("inf"),
-        "reversed_wrist_cm": 100 * mean("reversed"),
-        "pause_over_speaking": mean("pause_speed") / mean("speaking_speed"),
-        "settled_over_speaking": mean("settled_speed") / mean("speaking_speed"),
-        "pause_over_speaking_floor": mean("pause_speed_floor") / mean("speaking_speed_floor"),
-        "onset_correlation": mean("onset_r"),
-        "onset_correlation_floor": mean("onset_r_floor"),
-        "onset_correlation_other_speech": mean("onset_r_other"),
-        "beat_consistency": mean("beat"),
-        "beat_consistency_random_onsets": mean("beat_random"),
-        "beat_margin": mean("beat") - mean("beat_random"),
-        "beat_margin_every_onset": mean("beat_every_onset") - mean("beat_random_every_onset"),
-        "stride_autocorrelation": mean("stride_ac"),
-        "jerk_m_s3": mean("jerk"),
-        "jerk_ratio": mean("jerk") / real["jerk"] if real.get("jerk") else float("nan"),
-        "wrist_speed_m_s": mean("speed"),
-        "speed_ratio": mean("speed") / real["speed"] if real.get("speed") else float("nan"),
-        "join_jerk_ratio": (mean("join_jerk") / mean("other_jerk")
-                            if acc["join_jerk"] else float("nan")),
-        "seed_pose_honoured": mean("seed_pose"),
-    }
-    for key in ("above_head", "above_shoulder", "in_gesture_space"):
-        out[key] = float(np.mean([s[key] for s in space]))
-    out.update(style_separation(take_means, names))
-    return out
 
 
 def style_separation(take_means: dict, names: list) -> dict:
