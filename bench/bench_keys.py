@@ -110,7 +110,7 @@ def main(argv=None) -> int:
     per_take = [{b: q[k] for b, q in takes.items()} for k in range(args.samples)]
 
     t0 = time.perf_counter()
-    bulk = [keyframes.write_take(obj, f"bulk {k}", q, 1, args.fps, args.fps_base, src_fps=rate)
+    bulk = [keyframes.write_take(obj, f"bulk {k}", q, 1, args.fps, args.fps_base)
             for k, q in enumerate(per_take)]
     t_bulk = time.perf_counter() - t0
 

@@ -12,9 +12,8 @@ Per batch of K style samples, with keys solved by `model_runtime.take_keys` on t
 - A take is always a new Action (its name may gain .001); existing actions and their keys are
   never touched. Takes get a fake user so that the K style samples not assigned to the rig
   survive saving; delete the ones you do not want.
-- Time: key k sits at frame_start + k. The add-on's keys are solved at the scene's rate
-  (`take_keys.solve_takes`) and written as they are; keys at another rate (`src_fps`) are
-  slerped to the scene rate first.
+- Time: key k sits at frame_start + k. The keys are solved at the scene's rate
+  (`take_keys.solve_takes`) and written as they are.
 - Rotation mode is not animated data: quaternion keys do nothing on a bone left in an Euler or
   axis-angle mode. `write_take` switches the keyed bones to 'QUATERNION'; Blender converts the
   current value, so the pose does not jump. The bones it switched are listed in the take's
@@ -52,15 +51,14 @@ def bones_not_in_quaternion_mode(obj, bone_names) -> list[str]:
     return [n for n in bone_names if obj.pose.bones[n].rotation_mode != "QUATERNION"]
 
 
-def _scene_rate(fps_num, fps_base) -> float:
+def _check_scene_rate(fps_num, fps_base) -> None:
     if not (fps_num and fps_base and fps_num > 0 and fps_base > 0):
         raise S2AGInputError(f"the scene frame rate {fps_num}/{fps_base} is not positive: set "
                              "Output Properties > Frame Rate")
-    return float(fps_num) / float(fps_base)
 
 
-def _resampled(obj, bone_quats, src_fps, rate) -> dict[str, np.ndarray]:
-    """Validated (F, 4) takes per bone -> (N, 4) float32 at the scene rate."""
+def _validated(obj, bone_quats) -> dict[str, np.ndarray]:
+    """(F, 4) takes per bone -> unit, sign-continuous (F, 4) float32, checked against the rig."""
     if not bone_quats:
         raise S2AGInputError("there is nothing to key: no bone has a rotation in the take")
     missing = [b for b in bone_quats if b not in obj.pose.bones]
@@ -75,7 +73,8 @@ def _resampled(obj, bone_quats, src_fps, rate) -> dict[str, np.ndarray]:
             raise S2AGInputError(f"bone '{bone}': the take must be (frames, 4) finite "
                                  f"quaternions; got shape {q.shape}")
         lengths.add(len(q))
-        out[bone] = retarget.resample_quaternions(retarget.qnormalize(q), src_fps, rate)
+        q = retarget.qnormalize(q)
+        out[bone] = retarget.make_continuous(q, q[0])
     if len(lengths) != 1:
         raise S2AGInputError(f"the bones' takes have different lengths {sorted(lengths)}")
     return {b: q.astype(np.float32) for b, q in out.items()}
@@ -126,18 +125,16 @@ def _write_keys(fcurve, frames: np.ndarray, values: np.ndarray, settings) -> Non
 
 
 def write_take(obj, action_name: str, bone_quats, frame_start: float, scene_fps_num: float,
-               scene_fps_base: float = 1.0, src_fps: float | None = None, nla: bool = False,
-               constants=None):
-    """A new Action keying bone_quats (bone -> (F, 4) at src_fps; None: at the scene rate)
-    from frame_start on.
+               scene_fps_base: float = 1.0, nla: bool = False, constants=None):
+    """A new Action keying bone_quats (bone -> (F, 4) at the scene rate) from frame_start on.
 
     constants: data path -> value keyed once at frame_start (e.g. `rigify_fk_switches`).
     nla: also push the take onto a new NLA track (`push_to_nla`). The take is not assigned to
     the rig; `assign_take` does that. Returns the Action (its name may have gained .001).
     """
     check_armature(obj)
-    rate = _scene_rate(scene_fps_num, scene_fps_base)
-    keys = _resampled(obj, bone_quats, rate if src_fps is None else src_fps, rate)
+    _check_scene_rate(scene_fps_num, scene_fps_base)
+    keys = _validated(obj, bone_quats)
     n = len(next(iter(keys.values())))
     frames = float(frame_start) + np.arange(n, dtype=np.float64)
     settings = _key_settings()

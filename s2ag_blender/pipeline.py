@@ -314,11 +314,10 @@ def write(job: Job, motion: Motion, solved=None) -> list:
     switches = keyframes.rigify_fk_switches(obj, job.mapping.values())
     snapshot = _Snapshot(obj)
     written = []
-    rate = job.fps[0] / job.fps[1]
     try:
         for name, take in (solved_takes(job, motion) if solved is None else solved):
             written.append(keyframes.write_take(obj, name, take, job.frame_start, *job.fps,
-                                                src_fps=rate, nla=job.nla, constants=switches))
+                                                nla=job.nla, constants=switches))
         keyframes.assign_take(obj, written[job.chosen_sample])
     except BaseException:
         snapshot.restore(obj)

@@ -330,6 +330,12 @@ def retarget_object(obj, mapping, ted, frame, scene_rate=None, model_fps=15):
     return retarget.compose_on_current(current, turns)
 
 
+def slerped(bone_quats, src_fps, rate) -> dict:
+    """Per bone (F, 4) quaternions at src_fps -> (N, 4) at the scene rate, slerped."""
+    return {b: retarget.resample_quaternions(retarget.qnormalize(np.asarray(q, np.float64)),
+                                             src_fps, rate) for b, q in bone_quats.items()}
+
+
 def current_pose_quats(obj) -> dict:
     """Each pose bone's current rotation as a quaternion, whatever its rotation mode."""
     return {pb.name: np.array(pb.matrix_basis.to_quaternion(), np.float64)
@@ -367,17 +373,17 @@ def run_rig(label, obj, motions, result):
             want = retarget.resample_directions(targets, 15, rate)
             scene.frame_set(frame_start)   # the current pose at the start frame
             # "scene": directions slerped to the scene rate and solved there (the add-on's
-            # path); "quat15": solved at 15 fps and slerped by write_take.
-            paths = {"scene": (retarget_object(obj, mapping, ted, frame, rate), rate),
-                     "quat15": (retarget_object(obj, mapping, ted, frame), 15)}
+            # path); "quat15": solved at 15 fps, the quaternions slerped to the scene rate.
+            paths = {"scene": retarget_object(obj, mapping, ted, frame, rate),
+                     "quat15": slerped(retarget_object(obj, mapping, ted, frame), 15, rate)}
             if rate_name == "24" and label != "rigify_generated":
                 # The bpy-free rest-pose model alone (no probe): exact on constraint-free rigs.
                 base = current_pose_quats(obj)
-                paths["plain"] = (retarget.retarget_ted(rest, mapping, ted, base, frame, 15,
-                                                        scene_rate=rate), rate)
-            for path, (quats, src_fps) in paths.items():
+                paths["plain"] = retarget.retarget_ted(rest, mapping, ted, base, frame, 15,
+                                                       scene_rate=rate)
+            for path, quats in paths.items():
                 take = keyframes.write_take(obj, f"{label} take", quats, frame_start, num, den,
-                                            src_fps=src_fps, constants=constants)
+                                            constants=constants)
                 keyframes.assign_take(obj, take)
                 for check, slots in checks:
                     key = f"{motion_name}@{rate_name}/{path}" + ("" if check == "mapped"

@@ -102,7 +102,7 @@ def test_every_mapped_bone_follows_the_motion_on_every_frame(helper_result, rig)
     # Solved at the scene rate: exact up to float32 keys, on every frame, on the keyed bones
     # and (generated Rigify rig) on the deforming bones that follow them through constraints.
     assert max(v for k, v in errors.items() if "/quat15" not in k) < 0.05, errors
-    # Solved at 15 fps and slerped by write_take: within 2 degrees on the generated motion;
+    # Solved at 15 fps and slerped to the scene rate: within 2 degrees on the generated motion;
     # the violent synthetic swings (forearms 16 degrees a source frame) stay within a few.
     assert max(v for k, v in errors.items() if k.startswith("generated")) < MAX_DEGREES, errors
     assert max(errors.values()) < 6.0, errors
