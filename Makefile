@@ -3,7 +3,8 @@
 #   make demo       the bundled speech -> the demo mannequin keyed: out/s2ag_demo.{blend,bvh,rig.bvh,mp4}
 #   make test       ruff, then the test suite (sets up .venv, the other Blenders and system
 #                   packages first)
-#   make test-fast  the tests that run no Blender (pytest -m "not bpy"), under a minute
+#   make test-fast  the quick tests: no Blender, none that takes seconds
+#                   (pytest -m "not bpy and not slow"), under a minute
 #   make blenders   Blender 4.2 LTS, 4.5 LTS and 5.2 LTS as bpy modules, for their tests
 #   make lint       ruff only
 #   make bench      the runtime benchmark (REFERENCE=DIR: beside the authors' generator)
@@ -119,9 +120,10 @@ test: venv blenders sysdeps wheels
 	$(PY) -m ruff check .
 	S2AG_REQUIRE_BLENDERS=1 $(PY) -m pytest tests -q
 
-# The tests that run no Blender (not marked `bpy`, tests/conftest.py): the quick loop.
+# The quick loop: the tests that run no Blender (not marked `bpy`, tests/conftest.py) and take
+# no seconds (not marked `slow`); `make test` runs them all.
 test-fast: venv
-	$(PY) -m pytest tests -q -m "not bpy"
+	$(PY) -m pytest tests -q -m "not bpy and not slow"
 
 # The whole main job headless: bundled speech + transcript -> mannequin -> .blend, BVH, MP4.
 # It replaces its own files in out/ (--overwrite), nothing else.

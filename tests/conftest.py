@@ -49,8 +49,8 @@ def data_dir() -> Path:
 
 
 # Test files that run Blender (the bpy module, in-process or in subprocesses): marked `bpy`,
-# so `make test-fast` (`-m "not bpy"`) leaves them out. A file importing one of the bpy
-# drivers' helpers is marked too.
+# so `make test-fast` (`-m "not bpy and not slow"`) leaves them out. A file importing one of
+# the bpy drivers' helpers is marked too.
 BPY_TEST_FILES = {"test_addon_animate.py", "test_addon_rig_layouts.py", "test_addon_transcribe.py",
                   "test_blender_versions.py", "test_builds.py", "test_cli.py",
                   "test_extension.py", "test_keyframes_bpy.py"}

@@ -366,6 +366,7 @@ def test_polyphase_equals_scipy_resample_poly_with_our_filter():
         assert np.abs(got - expected).max() < 2e-7, rate  # float32 output rounding
 
 
+@pytest.mark.slow
 def test_resampler_agrees_with_librosa_soxr_hq_on_real_speech(data_dir):
     import librosa
 

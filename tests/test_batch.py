@@ -362,6 +362,7 @@ def _cut(path, tmp_path, keep):
     return cut
 
 
+@pytest.mark.bpy   # written_outputs runs Blender to save its .blend files
 @pytest.mark.parametrize("name", ["blend", "blend_plain", "bvh", "mp4"])
 def test_written_outputs_are_read_back_and_cut_ones_refused(written_outputs, tmp_path, name):
     path, kind = written_outputs[name], name.split("_")[0]
@@ -371,6 +372,7 @@ def test_written_outputs_are_read_back_and_cut_ones_refused(written_outputs, tmp
         assert batch.output_problem(kind, _cut(path, tmp_path, keep)) is not None, keep
 
 
+@pytest.mark.bpy
 def test_a_cut_output_on_a_full_disk_is_named_and_nothing_is_replaced(written_outputs,
                                                                       tmp_path, monkeypatch):
     cut = _cut(written_outputs["blend_plain"], tmp_path, 102_400)   # `ulimit -f 100` cut it

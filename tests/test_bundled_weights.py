@@ -33,6 +33,7 @@ def test_metadata_says_what_it_is(bundle):
     assert bundle.provenance["corpus_sha256"]
 
 
+@pytest.mark.slow
 def test_both_engines_generate_the_same_motion_from_real_speech(bundle):
     request = Request(SPEECH, TEXT, n_samples=4, style=Style(speaker=3, seed=2))
     out = {name: generate(bundle, request, engine=backend.load_engine(
@@ -44,6 +45,7 @@ def test_both_engines_generate_the_same_motion_from_real_speech(bundle):
     assert np.abs(np.diff(wrist, axis=1)).mean() > 1e-3  # it moves
 
 
+@pytest.mark.slow
 def test_styles_and_variation_change_the_motion(bundle):
     engine = backend.NumpyEngine(bundle.config, bundle.generator)
     run = lambda **kw: generate(bundle, Request(SPEECH, TEXT, n_samples=1, style=Style(**kw)),  # noqa: E731

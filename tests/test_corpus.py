@@ -306,6 +306,7 @@ def tiny_corpus(tiny_data, tmp_path_factory):
     return Corpus(out)
 
 
+@pytest.mark.slow
 def test_builder_reports_and_skips_bad_inputs(tiny_corpus):
     skipped = {s["file"].split("/")[-1]: s["reason"] for s in tiny_corpus.manifest["skipped"]}
     assert "corrupt.wav" in skipped and "corrupt" in skipped["corrupt.wav"].lower()
@@ -316,12 +317,14 @@ def test_builder_reports_and_skips_bad_inputs(tiny_corpus):
     assert tiny_corpus.manifest["stats"]["windows"] > 50
 
 
+@pytest.mark.slow
 def test_only_the_training_speech_gets_a_noise_floor(tiny_corpus):
     recs = tiny_corpus.utterances()
     floored = {r["split"] for r in recs if "dB under the speech" in r["source"]}
     assert floored and floored <= set(build.TRAINING_SPLITS)
 
 
+@pytest.mark.slow
 def test_corpus_windows_are_ready_for_training(tiny_corpus):
     m = tiny_corpus.manifest
     assert set(m["splits"]) == set(build.SPLITS)
@@ -349,6 +352,7 @@ def test_corpus_windows_are_ready_for_training(tiny_corpus):
     assert voices.get("real:librivox") is True and voices.get("real:ljspeech") is False
 
 
+@pytest.mark.slow
 def test_utterances_round_trip(tiny_corpus):
     rec = tiny_corpus.utterances()[0]
     u = tiny_corpus.utterance(rec["id"])
@@ -357,6 +361,7 @@ def test_utterances_round_trip(tiny_corpus):
     json.dumps(tiny_corpus.manifest)  # plain JSON all through
 
 
+@pytest.mark.slow
 def test_gesture_figures_cli_on_a_tiny_split(tiny_corpus, tiny_data, tmp_path, capsys):
     """The evaluation of the gesture figures, end to end: the bundled weights and the
     rule-based baseline on the speech of a folder (its bad files named and skipped) and on

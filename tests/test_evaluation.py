@@ -149,6 +149,7 @@ def _motion(n_frames, rng, amplitude=0.3):
     return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 27).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_fgd_net_trains_saves_and_loads(tmp_path):
     rng = np.random.default_rng(0)
     windows = np.stack([_motion(34, rng) for _ in range(64)])
@@ -314,6 +315,7 @@ def test_generation_batches_agree_and_variation_zero_has_no_diversity(tiny_corpu
     assert long.shape == (len(clip["dir_vec"]), 27)
 
 
+@pytest.mark.slow
 def test_evaluation_cli_end_to_end(tiny_corpus, tmp_path, capsys):
     out = tmp_path / "eval"
     argv = ["--corpus", str(tiny_corpus), "--out", str(out), "--engine", "numpy",

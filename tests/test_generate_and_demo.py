@@ -31,6 +31,7 @@ def test_demo_writes_a_motion_file(tmp_path, capsys):
     assert np.isfinite(m["dir_vec"]).all()
 
 
+@pytest.mark.slow
 def test_generate_from_plain_text_and_from_timed_words(bundle):
     words = json.loads((demo.DEMO_SPEECH.with_suffix(".words.json")).read_text())["words"]
     a = generate(bundle, Request(demo.DEMO_SPEECH, words, n_samples=2))
@@ -48,6 +49,7 @@ def test_generate_rejects_missing_or_mismatched_text(bundle, tmp_path):
         generate(bundle, Request(tmp_path / "missing.wav", "hello"))
 
 
+@pytest.mark.slow
 def test_motion_file_is_never_overwritten_silently(bundle, tmp_path):
     m = generate(bundle, Request(demo.DEMO_SPEECH, demo.DEMO_TEXT.read_text(), n_samples=1))
     path = save_motion(tmp_path / "take.npz", m)

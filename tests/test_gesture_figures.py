@@ -383,6 +383,7 @@ def _bundled(model: str, data_dir, clip_names):
     return bundle, gen, [clips[n] for n in clip_names], lengths
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", sorted(BUNDLED_WEIGHTS))
 def test_the_bundled_model_follows_the_speech(data_dir, model):
     """Fails if a bundled model stops following the speech: reversing the speech must
@@ -416,6 +417,7 @@ CHECK_STYLES = ("d1-hdrB/angry", "d1-hdrB/happy", "d2-hdrA/active", "d1-hdrA/chi
                 "d1-hdrB/sad", "d1-hdrA/tired", "d2-hdrA/elderly", "d2-hdrA/exhausted")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", sorted(BUNDLED_WEIGHTS))
 def test_the_bundled_model_gestures_at_a_human_scale_in_its_styles(data_dir, model):
     """Fails if a bundled model's hands collapse together or its aroused styles stop moving

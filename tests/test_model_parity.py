@@ -72,6 +72,7 @@ def test_gtc_parts_layout_equals_reference(reference_dir):
             if k.startswith("audio_encoder.")} == wav_ref
 
 
+@pytest.mark.slow
 def test_torch_generator_matches_reference(fx, torch_models):
     gen, disc = torch_models
     mids = {}
@@ -124,6 +125,7 @@ def test_numpy_generator_matches_reference(fx):
     assert _rel(gru_out, fx["mid/gru"]) <= 1e-5
 
 
+@pytest.mark.slow
 def test_numpy_affective_encoder_on_seed_frames_matches_torch(fx, torch_models):
     """The decoder's affective input is 4 seed frames, then zeros: the engine computes only the
     frames the seed reaches and takes the rest from a cached all-zero run. Same as torch's full
@@ -158,7 +160,7 @@ def test_constraint_bit_is_ignored_like_the_reference(fx):
     assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("name", ["paper", "compact"])
+@pytest.mark.parametrize("name", [pytest.param("paper", marks=pytest.mark.slow), "compact"])
 @pytest.mark.parametrize("variant", ["s2ag", "no_mfcc", "no_affective"])
 def test_numpy_equals_torch_on_random_inputs(name, variant):
     torch.manual_seed(7)

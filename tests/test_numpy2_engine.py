@@ -42,6 +42,7 @@ def _torch_forward(bundle, inputs):
                    eps=torch.from_numpy(inputs["eps"]))[0].numpy()
 
 
+@pytest.mark.slow
 def test_reference_fixture_on_numpy2(reference_dir, tmp_path):
     fx = np.load(reference_dir / "s2ag_parity.npz")
     base = untrained_bundle(preset_name="paper")
@@ -59,6 +60,7 @@ def test_reference_fixture_on_numpy2(reference_dir, tmp_path):
     assert np.abs(got["dir_vec"] - fx["out/dir_vec"]).max() <= 1e-5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "compact"])
 def test_random_inputs_and_long_speech_on_numpy2(name, tmp_path):
     text = (ASSETS_DIR / "speech" / "austen_0870.txt").read_text()

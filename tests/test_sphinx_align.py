@@ -57,6 +57,7 @@ def test_subtitle_lines_are_aligned_inside_their_cues(demo):
     assert all(w.start >= 3.43 - sphinx_align.CUE_PAD_S for w in words[9:])
 
 
+@pytest.mark.slow
 def test_a_short_clip_is_recognised(data_dir):
     clip = data_dir / "speech" / "librivox" / "sense_and_sensibility_01_austen_64kb-0880.wav"
     truth = clip.with_suffix(".txt").read_text().split()
@@ -124,6 +125,7 @@ def test_the_time_limit_stops_a_decode(demo):
         sphinx_align.force_align(text.split(), wav, limit_s=0.0)
 
 
+@pytest.mark.slow
 def test_the_time_limit_counts_decoding_not_waiting(demo):
     """A busy machine makes a decode wait for the processor; only the decoding counts."""
     wav, text, _ = demo
@@ -135,6 +137,7 @@ def test_the_time_limit_counts_decoding_not_waiting(demo):
     assert [w.word for w in words] == text.split()
 
 
+@pytest.mark.slow
 def test_noise_music_and_silence_recognise_nothing():
     rng = np.random.default_rng(0)
     t = np.arange(5 * 16000) / 16000

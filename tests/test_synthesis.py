@@ -108,6 +108,7 @@ def _words(vocab_size=30, seconds=9.0):
     return [(f"w{i % 20}", 0.3 * i, 0.3 * i + 0.25) for i in range(int(seconds / 0.3))]
 
 
+@pytest.mark.slow
 def test_engines_agree_on_long_speech(engines):
     np_engine, torch_engine = engines
     vocab = Vocab.from_words(f"w{i}" for i in range(20))

@@ -30,6 +30,7 @@ def _losses(out):
         return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
+@pytest.mark.slow
 def test_loss_falls_and_bundle_loads(corpus_dir, tmp_path):
     summary = _run(corpus_dir, tmp_path, 20, batch=16)
     rows = _losses(tmp_path)
@@ -47,6 +48,7 @@ def test_loss_falls_and_bundle_loads(corpus_dir, tmp_path):
     assert bundle.speakers == man["speakers"]
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_next_losses(corpus_dir, tmp_path):
     whole, part = tmp_path / "whole", tmp_path / "part"
     _run(corpus_dir, whole, 4)
@@ -59,6 +61,7 @@ def test_resume_gives_the_same_next_losses(corpus_dir, tmp_path):
             assert ra[key] == rb[key], (ra["step"], key)
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_changed_setup(corpus_dir, tmp_path):
     _run(corpus_dir, tmp_path, 1)
     with pytest.raises(train.S2AGInputError, match="variant"):
@@ -66,6 +69,7 @@ def test_resume_refuses_a_changed_setup(corpus_dir, tmp_path):
              "--resume", str(tmp_path / "checkpoint.safetensors"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["no_mfcc", "no_affective"])
 def test_ablations_train(corpus_dir, tmp_path, variant):
     summary = _run(corpus_dir, tmp_path, 1, "--variant", variant, batch=4)
@@ -73,6 +77,7 @@ def test_ablations_train(corpus_dir, tmp_path, variant):
     assert load_bundle(tmp_path / "model.safetensors").config.variant == variant
 
 
+@pytest.mark.slow
 def test_select_best_snapshot_by_validation(corpus_dir, tmp_path):
     final = tmp_path / "chosen.safetensors"
     summary = _run(corpus_dir, tmp_path, 2, "--snapshot-steps", "1", "--select-best",
@@ -118,6 +123,7 @@ def test_wrist_spreads_are_the_wrists_distance_from_their_window_mean():
     ("--speed-level", "8", "speed_level", "speed_level"),  # each window's mean wrist speed
     ("--spread-level", "8", "spread_level", "spread_level"),  # each window's wrist spread
 ])
+@pytest.mark.slow
 def test_an_extra_loss_term_is_in_the_loss_and_falls(corpus_dir, tmp_path, flag, weight,
                                                       loss, arg):
     """Each of our extra terms: its loss starts equal with and without it (same start), the
@@ -136,6 +142,7 @@ def test_an_extra_loss_term_is_in_the_loss_and_falls(corpus_dir, tmp_path, flag,
              flag, weight, batch=16)
 
 
+@pytest.mark.slow
 def test_resume_appends_rows_that_fit_an_older_log(corpus_dir, tmp_path):
     _run(corpus_dir, tmp_path, 1)
     log = tmp_path / "train_log.csv"
@@ -155,6 +162,7 @@ def test_previous_windows_finds_the_window_two_seconds_earlier():
     assert train.previous_windows(utt, start, 30).tolist() == [-1, -1, 0, 1, -1, 4, 5]
 
 
+@pytest.mark.slow
 def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
     """Self-seeded rows get the generator's own last 4 frames of the earlier window as seed and
     a target ramping from that seed to the captured motion; other rows keep captured seeds."""
