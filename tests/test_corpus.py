@@ -14,7 +14,7 @@ from model_runtime.training.corpus import (bandai, build, compose, gesture_space
 from model_runtime.training.corpus.store import Corpus
 from model_runtime.timing import WINDOW_SAMPLES
 from model_runtime.errors import S2AGInputError
-from model_runtime.text import tokenize
+from model_runtime.text import TimedWord, tokenize
 
 BVH_DIR = "motion/bvh_samples"
 
@@ -68,7 +68,9 @@ def test_bvh_missing_joint_is_named(data_dir, tmp_path):
 
 
 def test_tts_word_timings_come_from_espeak():
-    text = "Look over there, the whole sky is full of fireworks! Isn't it lovely?"
+    # (with "Isn't it lovely?" after it espeak-ng leaves the question's words without
+    # events: the next test)
+    text = "Look over there, the whole sky is full of fireworks!"
     u = tts.synthesize(text, tts.Voice("en-gb-scotland", "f2", rate=170))
     assert u.timing == "espeak-events"
     assert [w.word for w in u.words] == tokenize(text)
@@ -79,6 +81,21 @@ def test_tts_word_timings_come_from_espeak():
     # a slower rate stretches the same words
     slow = tts.synthesize(text, tts.Voice("en-gb-scotland", "f2", rate=120))
     assert slow.words[-1].start > u.words[-1].start * 1.2
+
+
+def test_words_espeak_leaves_untimed_at_the_end_are_aligned_instead():
+    # with this voice espeak-ng reports no WORD events for the closing words: mapped from the
+    # events they would all sit in the last millisecond of the audio
+    text = ("Incredible, the rocket is lifting off right now! Can you imagine, a whole week at "
+            "the seaside! Stop right there, do not touch that button!")
+    u = tts.synthesize(text, tts.Voice("en-029", "m5", rate=217, pitch=70, range=66,
+                                       volume=156))
+    seconds = len(u.wav16k) / 16000
+    assert [w.word for w in u.words] == tokenize(text)
+    assert not tts.piled_at_the_end(u.words, seconds)
+    assert u.words[-1].end - u.words[-1].start > 0.1   # "button" has a real span
+    piled = [TimedWord("that", seconds - 1e-5, seconds), TimedWord("button", seconds, seconds)]
+    assert tts.piled_at_the_end(piled, seconds)
 
 
 def test_transcript_that_cannot_fit_is_rejected(data_dir):

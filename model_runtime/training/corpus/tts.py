@@ -182,6 +182,13 @@ def words_from_events(text: str, events: list, rate: int, wav16k: np.ndarray) ->
     return _spread_shared(out)
 
 
+def piled_at_the_end(words: list, duration: float, margin: float = 0.05) -> bool:
+    """True when the last word starts in the audio's last `margin` seconds: espeak-ng gave the
+    closing words no events of their own (about 7 % of utterances), so they would sit in a
+    pile at the very end, with the speech they belong to untimed."""
+    return bool(words) and words[-1].start >= duration - margin
+
+
 def _spread_shared(words: list) -> list:
     """Tokens that share one span (merged above) get equal consecutive parts of it."""
     out, i = [], 0
@@ -209,7 +216,7 @@ def synthesize(text: str, voice: Voice) -> Utterance:
     if wav.size < 1600:
         raise S2AGInputError(f"espeak-ng produced no audio for {text[:40]!r}")
     words = words_from_events(text, events, lib.rate, wav)
-    if [w.word for w in words] != tokenize(text):
+    if [w.word for w in words] != tokenize(text) or piled_at_the_end(words, wav.size / SAMPLE_RATE):
         words = align.align_words(text, wav)  # event mapping failed: fall back, stay usable
         return Utterance(wav, words, text, voice, "aligned")
     return Utterance(wav, words, text, voice, "espeak-events")

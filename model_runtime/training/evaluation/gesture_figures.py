@@ -84,7 +84,7 @@ import numpy as np
 from ... import synthesis, timing
 from ...errors import S2AGInputError
 from ...text import TimedWord
-from ..corpus import recording
+from ..corpus import recording, tts
 from . import human_scale as hs
 from . import metrics, speech_onsets
 from .human_scale import jerk, joints_of, wrist_speed
@@ -139,8 +139,10 @@ def shared_speech(speech_dir) -> list[Speech]:
 
 
 def heldout_voices(corpus, split: str = "val_voice", n: int = 13, seed: int = 0) -> list:
-    """n utterances of the corpus split (held-out voices), drawn at random."""
-    recs = [r for r in corpus.utterances() if r["split"] == split]
+    """n utterances of the corpus split (held-out voices), drawn at random; utterances whose
+    closing words sit piled at the audio's end (untimed by espeak-ng) are left out."""
+    recs = [r for r in corpus.utterances() if r["split"] == split
+            and not tts.piled_at_the_end([TimedWord(*w) for w in r["words"]], r["seconds"])]
     if not recs:
         raise S2AGInputError(f"the corpus has no {split} utterances")
     pick = np.random.default_rng(seed).choice(len(recs), min(n, len(recs)), replace=False)
