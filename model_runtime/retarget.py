@@ -37,7 +37,7 @@ Conventions, exactly:
 - Time: source frames are at the model's `src_fps`; resampled to a scene rate they have keys
   at scene frames k = 0..N-1 (time k / rate), N = floor((F - 1) * rate / src_fps) + 1. Best:
   slerp the target directions to the scene rate and solve there (`retarget_ted(scene_rate=)`),
-  exact on every keyed frame; slerping quaternions (`resample_quaternions`) is close.
+  exact on every keyed frame; slerping the solved quaternions instead is close.
 """
 
 from __future__ import annotations
@@ -697,15 +697,6 @@ def resample_positions(n_src: int, src_fps: float, dst_fps: float):
     i0 = np.minimum(np.floor(s + 1e-9).astype(np.int64), n_src - 1)
     i1 = np.minimum(i0 + 1, n_src - 1)
     return i0, i1, np.clip(s - i0, 0.0, 1.0)
-
-
-def resample_quaternions(q: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
-    """(F, 4) quaternions at src_fps -> (N, 4) at dst_fps by slerp; sign-continuous."""
-    q = np.asarray(q, np.float64)
-    if src_fps == dst_fps:   # already at the scene rate (solved there): nothing to blend
-        return make_continuous(q, q[0])
-    i0, i1, a = resample_positions(q.shape[0], src_fps, dst_fps)
-    return make_continuous(slerp(q[i0], q[i1], a), q[0])
 
 
 def resample_directions(d: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:

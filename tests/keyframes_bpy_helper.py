@@ -331,9 +331,14 @@ def retarget_object(obj, mapping, ted, frame, scene_rate=None, model_fps=15):
 
 
 def slerped(bone_quats, src_fps, rate) -> dict:
-    """Per bone (F, 4) quaternions at src_fps -> (N, 4) at the scene rate, slerped."""
-    return {b: retarget.resample_quaternions(retarget.qnormalize(np.asarray(q, np.float64)),
-                                             src_fps, rate) for b, q in bone_quats.items()}
+    """Per bone (F, 4) quaternions at src_fps -> (N, 4) at the scene rate, slerped and
+    sign-continuous (the keyframe test's comparison; the add-on solves at the scene rate)."""
+    out = {}
+    for bone, q in bone_quats.items():
+        q = retarget.qnormalize(np.asarray(q, np.float64))
+        i0, i1, a = retarget.resample_positions(len(q), src_fps, rate)
+        out[bone] = retarget.make_continuous(retarget.slerp(q[i0], q[i1], a), q[0])
+    return out
 
 
 def current_pose_quats(obj) -> dict:

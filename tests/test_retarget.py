@@ -365,7 +365,8 @@ def test_resampling_to_scene_rates(rate, count):
     q = rt.make_continuous(rt.qnormalize(np.cumsum(rng.normal(scale=0.05, size=(96, 4)), 0)
                                          + [4, 0, 0, 0]))
     assert rt.scene_frame_count(96, 15, rate) == count     # last key within (96 - 1) / 15 s
-    out = rt.resample_quaternions(q, 15, rate)
+    i0, i1, a = rt.resample_positions(len(q), 15, rate)
+    out = rt.make_continuous(rt.slerp(q[i0], q[i1], a), q[0])   # slerped to the scene rate
     assert out.shape == (count, 4)
     assert np.sum(out[1:] * out[:-1], -1).min() > 0
     # Scene frames that fall on a source frame reproduce it.
