@@ -6,7 +6,7 @@ import csv
 import numpy as np
 import pytest
 
-from model_runtime.training import train
+from model_runtime.training import step, train
 from model_runtime.training.corpus import build
 from model_runtime.weights import load_bundle
 
@@ -194,4 +194,26 @@ def test_self_seed_feeds_the_generators_own_end(corpus_dir, tmp_path):
                                 atol=1e-6)
     assert train.torch.equal(target[:3, 4:], batch.target[:3, 4:])
     assert train.torch.equal(target[3:], batch.target[3:])
-    _run(corpus_dir, tmp_path / "self", 3, "--self-seed", "0.5")   # the option trains
+    trainer.glide = 8
+    train.torch.manual_seed(5)
+    seeded, glided = trainer.self_seeded(batch, rows[:3], prev3)
+    assert train.torch.allclose(glided[:3], step.glided_target(tail, batch.target[:3], 8),
+                                atol=1e-6)
+    assert train.torch.equal(glided[3:], batch.target[3:])
+    _run(corpus_dir, tmp_path / "self", 3, "--self-seed", "0.5", "--glide", "8")  # it trains
+
+
+def test_glided_target_holds_the_seed_then_fades_onto_the_captured_motion():
+    torch = train.torch
+    gen = torch.Generator().manual_seed(0)
+    captured = torch.cumsum(torch.randn(2, 34, 27, generator=gen) * 0.01, dim=1)
+    seed = captured[:, :4] + 0.5                       # the generator stands 0.5 away
+    t = step.glided_target(seed, captured, 10)
+    assert t.shape == captured.shape
+    assert torch.equal(t[:, :4], seed)                 # the seed frames hold the seed
+    assert torch.allclose(t[:, 15:], captured[:, 15:])  # on the captured motion after 10
+    offset = (t - captured)[0, 3:16, 0]
+    assert torch.all(offset[1:] <= offset[:-1] + 1e-6)  # fades out without overshoot
+    assert offset[1] > 0.45 and abs(float(offset[-1])) < 1e-6
+    # no jump at the seed's end: the first glided step is about the captured step
+    assert torch.allclose(t[:, 4] - t[:, 3], captured[:, 4] - captured[:, 3], atol=0.02)

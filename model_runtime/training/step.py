@@ -131,12 +131,26 @@ def kld(mu, log_var):
     return -0.5 * torch.mean(1 + log_var - mu.pow(2) - log_var.exp())
 
 
+def glided_target(seed: torch.Tensor, captured: torch.Tensor, frames: int) -> torch.Tensor:
+    """(B, n_seed, 27) seed, (B, T, 27) captured motion -> a target that holds the seed, then
+    moves onto the captured motion: the seed's offset from it at the last seed frame fades
+    out over `frames` frames (a raised cosine, so the glide starts and ends at rest)."""
+    n_seed = seed.shape[1]
+    k = torch.arange(1, captured.shape[1] - n_seed + 1, dtype=captured.dtype,
+                     device=captured.device)
+    fade = torch.where(k <= frames, 0.5 * (1 + torch.cos(torch.pi * k / (frames + 1))),
+                       torch.zeros_like(k)).view(1, -1, 1)
+    offset = (seed[:, -1] - captured[:, n_seed - 1]).unsqueeze(1)
+    return torch.cat([seed, captured[:, n_seed:] + offset * fade], dim=1)
+
+
 class S2AGTrainer:
     """Holds the two networks and their optimisers; `step(batch)` returns the losses."""
 
     def __init__(self, cfg: ModelConfig, device: str = "cpu", weights: LossWeights = LossWeights(),
-                 gan_warmup_steps: int = 0):
+                 gan_warmup_steps: int = 0, glide: int = 0):
         self.cfg, self.device, self.w = cfg, device, weights
+        self.glide = glide
         self.gen = PoseGenerator(cfg).to(device)
         self.disc = build_discriminator(cfg).to(device)
         self.opt_g = torch.optim.Adam(self.gen.parameters(), lr=5e-4, betas=(0.5, 0.999))
@@ -154,10 +168,13 @@ class S2AGTrainer:
         self.gen.train()
         pre_seq = b.pre_seq.clone()
         pre_seq[rows, :n_seed, :-1] = tail
+        target = b.target.clone()
+        if self.glide:
+            target[rows] = glided_target(tail, b.target[rows], self.glide)
+            return replace(b, pre_seq=pre_seq), target
         # as synthesis cross-fades a window's seed frames: 0.2, 0.4, 0.6, 0.8 of the new window
         new = WindowGeometry(self.cfg.n_poses, n_seed).blend[1]
         ramp = torch.from_numpy(new).to(tail.device).view(1, -1, 1)
-        target = b.target.clone()
         target[rows, :n_seed] = tail * (1 - ramp) + b.target[rows, :n_seed] * ramp
         return replace(b, pre_seq=pre_seq), target
 

@@ -54,7 +54,7 @@ LICENCE = "CC BY-NC 4.0 (inherited from the Bandai-Namco-Research-Motiondataset 
 # args that must not change on --resume: they define the run
 FIXED_ON_RESUME = ("corpus", "preset", "variant", "batch", "seed", "word_vectors",
                    "extra_vocab", "gan_warmup_steps", "seed_follow", "self_seed",
-                   "speed_match", "speed_level", "spread_level", "gan_weight")
+                   "speed_match", "speed_level", "spread_level", "gan_weight", "glide")
 
 
 # --------------------------------------------------------------------------- data
@@ -312,6 +312,10 @@ def parse_args(argv=None):
                     help="fraction of the windows seeded, as at synthesis, with the "
                          "generator's own end of the window 2 s earlier (0: captured seeds "
                          "only, the reference)")
+    ap.add_argument("--glide", type=int, default=0,
+                    help="with --self-seed: frames over which a self-seeded window's target "
+                         "moves from its seed onto the captured motion, the seed frames "
+                         "holding the seed (0: the seed frames ramp onto it in 4 frames)")
     ap.add_argument("--speed-match", type=float, default=0.0,
                     help="weight of a term matching the wrists' speed to the captured "
                          "motion's, direction-free (0: the reference's losses); asks for "
@@ -507,7 +511,7 @@ def _new_trainer(args, corpus: Corpus, vocab: list, matrix) -> S2AGTrainer:
                  n_speakers=len(corpus.speakers))
     torch.manual_seed(args.seed)
     trainer = S2AGTrainer(cfg, device=args.device, gan_warmup_steps=args.gan_warmup_steps,
-                          weights=LossWeights(gan=args.gan_weight,
+                          glide=args.glide, weights=LossWeights(gan=args.gan_weight,
                                               seed_follow=args.seed_follow,
                                               speed_match=args.speed_match,
                                               speed_level=args.speed_level,
