@@ -171,11 +171,11 @@ class S2AGTrainer:
         target = b.target.clone()
         if self.glide:
             target[rows] = glided_target(tail, b.target[rows], self.glide)
-            return replace(b, pre_seq=pre_seq), target
-        # as synthesis cross-fades a window's seed frames: 0.2, 0.4, 0.6, 0.8 of the new window
-        new = WindowGeometry(self.cfg.n_poses, n_seed).blend[1]
-        ramp = torch.from_numpy(new).to(tail.device).view(1, -1, 1)
-        target[rows, :n_seed] = tail * (1 - ramp) + b.target[rows, :n_seed] * ramp
+        else:
+            # as synthesis cross-fades a window's seed frames: 0.2, 0.4, 0.6, 0.8 of the new one
+            new = WindowGeometry(self.cfg.n_poses, n_seed).blend[1]
+            ramp = torch.from_numpy(new).to(tail.device).view(1, -1, 1)
+            target[rows, :n_seed] = tail * (1 - ramp) + b.target[rows, :n_seed] * ramp
         return replace(b, pre_seq=pre_seq), target
 
     def step(self, batch: Batch, prev: tuple | None = None) -> dict:
